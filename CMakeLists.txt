@@ -1,0 +1,59 @@
+cmake_minimum_required(VERSION 3.18...3.31)
+project(sdprt LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+find_package(Python 3.10 COMPONENTS Interpreter Development.Module REQUIRED)
+execute_process(
+  COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
+  OUTPUT_STRIP_TRAILING_WHITESPACE OUTPUT_VARIABLE nanobind_ROOT)
+find_package(nanobind CONFIG REQUIRED)
+find_package(OpenMP REQUIRED COMPONENTS CXX)
+
+# The shared host-device code must compute the same bits on every backend:
+# no fast-math and no contraction of a*b+c into fma, on the CPU and on the GPU.
+set(SDPRT_CPU_SOURCES
+  cuda_ext/cpu/bindings.cpp
+  cuda_ext/cpu/grid_cpu.cpp
+  cuda_ext/cpu/trace_cpu.cpp
+)
+
+option(SDPRT_CUDA "Compile the CUDA backend when nvcc is found" ON)
+set(SDPRT_HAVE_CUDA OFF)
+if(SDPRT_CUDA)
+  include(CheckLanguage)
+  check_language(CUDA)
+  if(CMAKE_CUDA_COMPILER)
+    if(NOT DEFINED CMAKE_CUDA_ARCHITECTURES)
+      set(CMAKE_CUDA_ARCHITECTURES 75 80 86 89 90)
+    endif()
+    enable_language(CUDA)
+    find_package(CUDAToolkit REQUIRED)
+    set(SDPRT_HAVE_CUDA ON)
+  endif()
+endif()
+
+if(SDPRT_HAVE_CUDA)
+  nanobind_add_module(_core NB_STATIC ${SDPRT_CPU_SOURCES} cuda_ext/cuda/trace_cuda.cu)
+  target_compile_definitions(_core PRIVATE SDPRT_WITH_CUDA=1)
+  set_target_properties(_core PROPERTIES CUDA_SEPARABLE_COMPILATION OFF)
+  target_link_libraries(_core PRIVATE CUDA::cudart_static)
+  target_compile_options(_core PRIVATE
+    $<$<COMPILE_LANGUAGE:CUDA>:-fmad=false --expt-relaxed-constexpr -lineinfo -Xcompiler=-fPIC>)
+else()
+  nanobind_add_module(_core NB_STATIC ${SDPRT_CPU_SOURCES} cuda_ext/cuda/stubs.cpp)
+endif()
+target_include_directories(_core PRIVATE cuda_ext/include)
+target_link_libraries(_core PRIVATE OpenMP::OpenMP_CXX)
+target_compile_options(_core PRIVATE
+  $<$<COMPILE_LANGUAGE:CXX>:-ffp-contract=off -fno-fast-math -O3 -Wall>)
+message(STATUS "sdprt: CUDA backend ${SDPRT_HAVE_CUDA}")
+
+install(TARGETS _core LIBRARY DESTINATION sdprt)
+install(DIRECTORY shaders/ DESTINATION sdprt/shaders)
+install(DIRECTORY designs/ DESTINATION sdprt/designs)
+install(DIRECTORY scenes/ DESTINATION sdprt/scenes)

@@ -1,0 +1,180 @@
+// sdprt._core: the boundary between Python and the C++/CUDA core. Every array that crosses it is
+// checked here (shape, finiteness, index range), so bad input raises ValueError, never crashes.
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/optional.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/vector.h>
+
+#include <cmath>
+#include <string>
+
+#include <sdprt/bits.h>
+
+#include "../cuda/cuda_api.h"
+#include "grid_cpu.h"
+#include "trace_cpu.h"
+
+namespace nb = nanobind;
+using namespace nb::literals;
+using namespace sdprt;
+
+template <class T, int C>
+using In = nb::ndarray<const T, nb::shape<-1, C>, nb::c_contig, nb::device::cpu>;
+template <class T>
+using In1 = nb::ndarray<const T, nb::shape<-1>, nb::c_contig, nb::device::cpu>;
+using Bits = nb::ndarray<uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+
+namespace {
+
+template <class T>
+void require_finite(const T* p, size_t n, const char* what) {
+  for (size_t i = 0; i < n; ++i)
+    if (!std::isfinite((double)p[i]))
+      throw std::invalid_argument(std::string(what) + " has a non-finite value (NaN or inf) at row " +
+                                  std::to_string(i / 3));
+}
+
+nb::dict stats_dict(const TraceStats& s) {
+  nb::dict d;
+  d["rays_traced"] = s.rays_traced;
+  d["rays_skipped_hemisphere"] = s.rays_skipped_hemisphere;
+  d["rays_skipped_mask"] = s.rays_skipped_mask;
+  d["rays_skipped_clean"] = s.rays_skipped_clean;
+  d["triangle_tests"] = s.tri_tests;
+  d["cells_visited"] = s.cells_visited;
+  d["words_changed"] = s.words_changed;
+  return d;
+}
+
+Receivers receivers(const HostGrid& g, const In<float, 3>& pos, const In<double, 3>& nrm,
+                    const In<double, 3>& dirs, float tmax, float scale,
+                    const std::optional<In1<int32_t>>& exclude,
+                    const std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>>& mask,
+                    const Bits& bits, int64_t r0, int64_t r1) {
+  Receivers in;
+  in.count = (int64_t)pos.shape(0);
+  if ((int64_t)nrm.shape(0) != in.count) throw std::invalid_argument("normals: expected one per receiver");
+  if (dirs.shape(0) == 0) throw std::invalid_argument("directions: empty point set");
+  if (dirs.shape(0) > (1u << 24)) throw std::invalid_argument("directions: too many points");
+  require_finite(pos.data(), pos.size(), "receiver positions");
+  require_finite(nrm.data(), nrm.size(), "receiver normals");
+  require_finite(dirs.data(), dirs.size(), "directions");
+  if (!(tmax > 0)) throw std::invalid_argument("max_distance must be positive");
+  if (!(scale > 0) || !std::isfinite(scale)) throw std::invalid_argument("offset scale must be positive and finite");
+  in.pos = pos.data();
+  in.nrm = nrm.data();
+  in.dirs = dirs.data();
+  in.n_dirs = (int)dirs.shape(0);
+  in.tmax = tmax;
+  in.scale = scale;
+  const int W = words_per_vertex(in.n_dirs);
+  if ((int64_t)bits.shape(0) != in.count || (int)bits.shape(1) != W)
+    throw std::invalid_argument("bits: expected shape (" + std::to_string(in.count) + ", " + std::to_string(W) + ")");
+  if (r0 < 0 || r1 > in.count || r0 > r1) throw std::invalid_argument("receiver range out of bounds");
+  if (exclude) {
+    if ((int64_t)exclude->shape(0) != in.count) throw std::invalid_argument("exclude: expected one per receiver");
+    in.exclude = exclude->data();
+  }
+  if (mask) {
+    if ((int64_t)mask->shape(0) != in.count || (int)mask->shape(1) != W)
+      throw std::invalid_argument("mask: expected the shape of bits");
+    in.mask = mask->data();
+  }
+  (void)g;
+  return in;
+}
+
+}  // namespace
+
+NB_MODULE(_core, m) {
+  m.doc() = "sdprt core: spatial hash grid and exact visibility tracing (CPU, CUDA)";
+
+  nb::class_<HostGrid>(m, "Grid")
+      .def("__init__",
+           [](HostGrid* self, In<float, 3> vertices, In<int32_t, 3> faces,
+              std::optional<In1<int32_t>> objects, float cell_size, int threads) {
+             const int64_t nv = (int64_t)vertices.shape(0), nf = (int64_t)faces.shape(0);
+             require_finite(vertices.data(), vertices.size(), "vertices");
+             const int32_t* f = faces.data();
+             for (int64_t i = 0; i < 3 * nf; ++i)
+               if (f[i] < 0 || f[i] >= nv)
+                 throw std::invalid_argument("faces: index " + std::to_string(f[i]) + " at face " + std::to_string(i / 3) +
+                                             " is out of range for " + std::to_string(nv) + " vertices");
+             if (objects && (int64_t)objects->shape(0) != nf) throw std::invalid_argument("objects: expected one per face");
+             if (!std::isfinite(cell_size)) throw std::invalid_argument("cell_size must be finite");
+             new (self) HostGrid();
+             nb::gil_scoped_release release;
+             self->build(vertices.data(), nv, f, nf, objects ? objects->data() : nullptr, cell_size, threads);
+           },
+           "vertices"_a, "faces"_a, "objects"_a = nb::none(), "cell_size"_a = 0.f, "threads"_a = 0)
+      .def("update",
+           [](HostGrid& g, In<float, 3> vertices, int threads) {
+             require_finite(vertices.data(), vertices.size(), "vertices");
+             nb::gil_scoped_release release;
+             return g.update(vertices.data(), (int64_t)vertices.shape(0), threads);
+           },
+           "vertices"_a, "threads"_a = 0, "Re-bin the triangles whose vertices moved; returns their number.")
+      .def("clear_dirty", &HostGrid::clear_dirty)
+      .def_prop_ro("cell_size", &HostGrid::cell_size)
+      .def_prop_ro("occupied_cells", &HostGrid::occupied_cells)
+      .def_prop_ro("entries", &HostGrid::entries)
+      .def_prop_ro("n_faces", &HostGrid::n_faces)
+      .def_prop_ro("dirty_cells", [](const HostGrid& g) { return g.dirty_keys().size(); })
+      .def_prop_ro("seconds_build", [](const HostGrid& g) { return g.build_stats().seconds; })
+      .def_prop_ro("box", [](const HostGrid& g) {
+        int lo[3], hi[3];
+        g.box(lo, hi);
+        return std::vector<int>{lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]};
+      });
+
+  m.def("trace",
+        [](const HostGrid& g, In<float, 3> pos, In<double, 3> nrm, In<double, 3> dirs, Bits bits,
+           int64_t r0, int64_t r1, float tmax, float scale, std::optional<In1<int32_t>> exclude,
+           std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>> mask,
+           std::string method, int threads) {
+          Receivers in = receivers(g, pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1);
+          Method me;
+          if (method == "grid") me = Method::Grid;
+          else if (method == "brute") me = Method::Brute;
+          else throw std::invalid_argument("method must be 'grid' or 'brute', not '" + method + "'");
+          TraceStats s;
+          {
+            nb::gil_scoped_release release;
+            s = trace_host(g, me, in, r0, r1, bits.data(), threads);
+          }
+          return stats_dict(s);
+        },
+        "grid"_a, "positions"_a, "normals"_a, "directions"_a, "bits"_a, "r0"_a, "r1"_a, "tmax"_a,
+        "scale"_a, "exclude"_a = nb::none(), "mask"_a = nb::none(), "method"_a = "grid", "threads"_a = 0);
+
+  m.def("retrace",
+        [](const HostGrid& g, In<float, 3> pos, In<double, 3> nrm, In<double, 3> dirs, Bits bits,
+           In1<uint8_t> moved, int64_t r0, int64_t r1, float tmax, float scale,
+           std::optional<In1<int32_t>> exclude,
+           std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>> mask, int threads) {
+          Receivers in = receivers(g, pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1);
+          if ((int64_t)moved.shape(0) != in.count) throw std::invalid_argument("moved: expected one flag per receiver");
+          std::vector<uint64_t> changed;
+          TraceStats s;
+          {
+            nb::gil_scoped_release release;
+            s = retrace_host(g, in, moved.data(), r0, r1, bits.data(), &changed, threads);
+          }
+          return nb::make_tuple(stats_dict(s), changed);
+        },
+        "grid"_a, "positions"_a, "normals"_a, "directions"_a, "bits"_a, "moved"_a, "r0"_a, "r1"_a,
+        "tmax"_a, "scale"_a, "exclude"_a = nb::none(), "mask"_a = nb::none(), "threads"_a = 0);
+
+  m.def("cuda_info", []() {
+    CudaInfo ci = cuda_info();
+    nb::dict d;
+    d["compiled"] = ci.compiled;
+    d["available"] = ci.available;
+    d["reason"] = ci.reason;
+    d["device"] = ci.device;
+    return d;
+  });
+  m.def("cuda_selftest", []() { return cuda_selftest(); },
+        "Run one tiny kernel that calls the shared ray/triangle test; returns its answer.");
+}

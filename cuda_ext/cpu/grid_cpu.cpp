@@ -1,0 +1,492 @@
+#include "grid_cpu.h"
+
+#include <omp.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <parallel/algorithm>
+#include <stdexcept>
+
+namespace sdprt {
+
+namespace {
+
+struct KeyTri {
+  uint64_t key;
+  uint32_t tri;
+  bool operator<(const KeyTri& o) const { return key < o.key || (key == o.key && tri < o.tri); }
+};
+
+double now() {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+}
+
+size_t next_pow2(size_t x) {
+  size_t p = 16;
+  while (p < x) p <<= 1;
+  return p;
+}
+
+int thread_count(int threads) { return threads > 0 ? threads : omp_get_max_threads(); }
+
+constexpr double kMaxCellsPerAxis = 1 << 19;  // keys hold 2^21 per axis; keep room to move
+
+}  // namespace
+
+float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi) {
+  // Cells about two and a half mean edge lengths wide hold a handful of triangles each on a
+  // surface mesh, and are never so many that an unbounded ray wades through thousands of them.
+  double edge_sum = 0.0;
+  int64_t n_edges = 0;
+  const int64_t stride = std::max<int64_t>(1, n_faces / 20000);
+  for (int64_t t = 0; t < n_faces; t += stride) {
+    const float* p = tri + 9 * t;
+    for (int e = 0; e < 3; ++e) {
+      const float* a = p + 3 * e;
+      const float* b = p + 3 * ((e + 1) % 3);
+      const double dx = (double)a[0] - b[0], dy = (double)a[1] - b[1], dz = (double)a[2] - b[2];
+      const double l = std::sqrt(dx * dx + dy * dy + dz * dz);
+      if (std::isfinite(l)) {
+        edge_sum += l;
+        ++n_edges;
+      }
+    }
+  }
+  const double ex = (double)hi.x - lo.x, ey = (double)hi.y - lo.y, ez = (double)hi.z - lo.z;
+  const double extent = std::max(ex, std::max(ey, ez));
+  double cell = n_edges ? 2.5 * edge_sum / (double)n_edges : 0.0;
+  // never more than ~256 cells across the longest side, never fewer than ~4
+  if (extent > 0) {
+    cell = std::max(cell, extent / 256.0);
+    cell = std::min(cell, extent / 4.0);
+  }
+  if (!(cell > 0) || !std::isfinite(cell)) cell = extent > 0 ? extent / 16.0 : 1.0;
+  if (!(cell > 0)) cell = 1.0;
+  return (float)cell;
+}
+
+void HostGrid::fill_triangles(const int32_t* subset, int64_t count, int threads) {
+#pragma omp parallel for num_threads(thread_count(threads)) schedule(static)
+  for (int64_t i = 0; i < count; ++i) {
+    const int64_t t = subset ? subset[i] : i;
+    for (int c = 0; c < 3; ++c) {
+      const float* v = verts_.data() + 3 * (size_t)faces_[3 * t + c];
+      float* d = tri_.data() + 9 * t + 3 * c;
+      d[0] = v[0];
+      d[1] = v[1];
+      d[2] = v[2];
+    }
+  }
+}
+
+void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* faces,
+                     int64_t n_faces, const int32_t* objects, float cell_size, int threads) {
+  const double t_start = now();
+  const int nt = thread_count(threads);
+  n_vertices_ = n_vertices;
+  n_faces_ = n_faces;
+  verts_.assign(vertices, vertices + 3 * n_vertices);
+  faces_.assign(faces, faces + 3 * n_faces);
+  has_objects_ = objects != nullptr;
+  if (objects) tri_object_.assign(objects, objects + n_faces);
+  else tri_object_.clear();
+  tri_.resize(9 * (size_t)n_faces);
+  fill_triangles(nullptr, n_faces, threads);
+
+  // bounding box of the triangles
+  V3 bl{INFINITY, INFINITY, INFINITY}, bh{-INFINITY, -INFINITY, -INFINITY};
+  {
+    std::vector<V3> tl(nt, bl), th(nt, bh);
+#pragma omp parallel num_threads(nt)
+    {
+      const int me = omp_get_thread_num();
+#pragma omp for schedule(static)
+      for (int64_t i = 0; i < 3 * n_faces; ++i) {
+        const V3 p = load_v3(tri_.data() + 3 * i);
+        tl[me] = vmin(tl[me], p);
+        th[me] = vmax(th[me], p);
+      }
+    }
+    for (int i = 0; i < nt; ++i) {
+      bl = vmin(bl, tl[i]);
+      bh = vmax(bh, th[i]);
+    }
+  }
+  if (n_faces == 0) bl = bh = V3{0, 0, 0};
+  cell_ = cell_size > 0 ? cell_size : auto_cell_size(tri_.data(), n_faces, bl, bh);
+  origin_ = bl;
+  for (int a = 0; a < 3; ++a) {
+    if ((double)(bh[a] - bl[a]) / cell_ > kMaxCellsPerAxis)
+      throw std::invalid_argument("cell size " + std::to_string(cell_) +
+                                  " is too small for the extent of the mesh (more than 2^19 cells along an axis)");
+  }
+
+  // per-triangle cell ranges and counts
+  GridView g = view();
+  tri_range_.resize(6 * (size_t)n_faces);
+  std::vector<uint64_t> offset(n_faces + 1, 0);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t t = 0; t < n_faces; ++t) {
+    const float* p = tri_.data() + 9 * t;
+    int* r = tri_range_.data() + 6 * t;
+    triangle_cells(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3);
+    offset[t + 1] = (uint64_t)(r[3] - r[0] + 1) * (uint64_t)(r[4] - r[1] + 1) * (uint64_t)(r[5] - r[2] + 1);
+  }
+  // prefix sums, in parallel over thread blocks
+  {
+    std::vector<uint64_t> block(nt + 1, 0);
+#pragma omp parallel num_threads(nt)
+    {
+      const int me = omp_get_thread_num(), k = omp_get_num_threads();
+      const int64_t b = (n_faces * me) / k + 1, e = (n_faces * (me + 1)) / k + 1;
+      uint64_t s = 0;
+      for (int64_t i = b; i < e; ++i) s += offset[i], offset[i] = s;
+      block[me + 1] = s;
+#pragma omp barrier
+#pragma omp single
+      for (int i = 1; i <= k; ++i) block[i] += block[i - 1];
+      const uint64_t add = block[me];
+      for (int64_t i = b; i < e; ++i) offset[i] += add;
+    }
+  }
+  const uint64_t n_entries = offset[n_faces];
+  if (n_entries > 0xffffffffull) throw std::invalid_argument("grid would hold more than 2^32 entries; choose a larger cell size");
+  std::vector<KeyTri> pairs(n_entries);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t t = 0; t < n_faces; ++t) {
+    const int* r = tri_range_.data() + 6 * t;
+    uint64_t o = offset[t];
+    for (int z = r[2]; z <= r[5]; ++z)
+      for (int y = r[1]; y <= r[4]; ++y)
+        for (int x = r[0]; x <= r[3]; ++x) pairs[o++] = KeyTri{cell_key(x, y, z), (uint32_t)t};
+  }
+  if (nt > 1) __gnu_parallel::sort(pairs.begin(), pairs.end());
+  else std::sort(pairs.begin(), pairs.end());
+
+  // runs of equal keys are the occupied cells
+  std::vector<uint64_t> run_begin;
+  run_begin.reserve(n_entries / 4 + 1);
+  for (uint64_t i = 0; i < n_entries; ++i)
+    if (i == 0 || pairs[i].key != pairs[i - 1].key) run_begin.push_back(i);
+  const size_t n_cells = run_begin.size();
+  run_begin.push_back(n_entries);
+  n_cells_ = n_cells;
+  mask_ = (uint32_t)(next_pow2(2 * n_cells + 1) - 1);
+  keys_.assign((size_t)mask_ + 1, kEmptyKey);
+  start_.assign((size_t)mask_ + 1, 0);
+  count_.assign((size_t)mask_ + 1, 0);
+  cap_.assign((size_t)mask_ + 1, 0);
+  pool_.resize(n_entries);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t i = 0; i < (int64_t)n_entries; ++i) pool_[i] = pairs[i].tri;
+  // lock-free insertion: each key is inserted once, a slot is claimed by compare-and-swap
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t c = 0; c < (int64_t)n_cells; ++c) {
+    const uint64_t key = pairs[run_begin[c]].key;
+    int xyz[3];
+    key_cell(key, xyz);
+    uint32_t h = cell_hash(xyz[0], xyz[1], xyz[2]) & mask_;
+    for (;;) {
+      uint64_t expected = kEmptyKey;
+      if (__atomic_compare_exchange_n(&keys_[h], &expected, key, false, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) break;
+      h = (h + 1) & mask_;
+    }
+    start_[h] = (uint32_t)run_begin[c];
+    count_[h] = cap_[h] = (uint32_t)(run_begin[c + 1] - run_begin[c]);
+  }
+
+  for (int a = 0; a < 3; ++a) lo_[a] = INT32_MAX, hi_[a] = INT32_MIN;
+  for (int64_t t = 0; t < n_faces; ++t) {
+    const int* r = tri_range_.data() + 6 * t;
+    for (int a = 0; a < 3; ++a) lo_[a] = std::min(lo_[a], r[a]), hi_[a] = std::max(hi_[a], r[a + 3]);
+  }
+  if (n_faces == 0)
+    for (int a = 0; a < 3; ++a) lo_[a] = 0, hi_[a] = -1;
+  build_occupancy();
+  clear_dirty();
+  stats_.seconds = now() - t_start;
+  stats_.entries = n_entries;
+  stats_.cells = n_cells;
+}
+
+void HostGrid::build_occupancy() {
+  occupancy_.clear();
+  for (int a = 0; a < 3; ++a) odims_[a] = 0, olo_[a] = lo_[a];
+  if (hi_[0] < lo_[0]) return;
+  uint64_t total = 1;
+  int dims[3];
+  for (int a = 0; a < 3; ++a) {
+    // room for objects to move a little beyond the box without leaving the bitmap
+    const int margin = std::max(2, (hi_[a] - lo_[a] + 1) / 4);
+    olo_[a] = lo_[a] - margin;
+    dims[a] = hi_[a] - lo_[a] + 1 + 2 * margin;
+    total *= (uint64_t)dims[a];
+  }
+  if (total > (1ull << 28)) return;  // 32 MiB at most; beyond it the table alone answers
+  for (int a = 0; a < 3; ++a) odims_[a] = dims[a];
+  occupancy_.assign((total + 31) / 32, 0u);
+  for (size_t s = 0; s < keys_.size(); ++s) {
+    if (keys_[s] == kEmptyKey || count_[s] == 0) continue;
+    int c[3];
+    key_cell(keys_[s], c);
+    set_occupied(c[0], c[1], c[2]);
+  }
+}
+
+void HostGrid::set_occupied(int x, int y, int z) {
+  if (occupancy_.empty()) return;
+  const int ox = x - olo_[0], oy = y - olo_[1], oz = z - olo_[2];
+  if (ox < 0 || oy < 0 || oz < 0 || ox >= odims_[0] || oy >= odims_[1] || oz >= odims_[2]) return;
+  const uint64_t i = ((uint64_t)oz * odims_[1] + oy) * odims_[0] + ox;
+  occupancy_[i >> 5] |= 1u << (i & 31);
+}
+
+GridView HostGrid::view() const {
+  GridView g;
+  g.origin = origin_;
+  g.cell = cell_;
+  g.inv_cell = 1.0f / cell_;
+  for (int a = 0; a < 3; ++a) g.lo[a] = lo_[a], g.hi[a] = hi_[a];
+  g.keys = keys_.data();
+  g.start = start_.data();
+  g.count = count_.data();
+  g.mask = mask_;
+  g.tri_index = pool_.data();
+  g.tri = tri_.data();
+  g.tri_object = has_objects_ ? tri_object_.data() : nullptr;
+  g.occupancy = occupancy_.empty() ? nullptr : occupancy_.data();
+  for (int a = 0; a < 3; ++a) g.odims[a] = odims_[a], g.olo[a] = olo_[a];
+  return g;
+}
+
+GridView HostGrid::dirty_view() const {
+  GridView g = view();
+  for (int a = 0; a < 3; ++a) g.lo[a] = dlo_[a], g.hi[a] = dhi_[a];
+  g.keys = dirty_table_.data();
+  g.mask = dirty_mask_;
+  g.start = g.count = g.tri_index = nullptr;
+  g.occupancy = nullptr;
+  return g;
+}
+
+void HostGrid::clear_dirty() {
+  dirty_keys_.clear();
+  dirty_table_.assign(16, kEmptyKey);
+  dirty_mask_ = 15;
+  for (int a = 0; a < 3; ++a) dlo_[a] = 0, dhi_[a] = -1;
+}
+
+uint64_t HostGrid::entries() const {
+  uint64_t s = 0;
+  for (size_t i = 0; i < keys_.size(); ++i)
+    if (keys_[i] != kEmptyKey) s += count_[i];
+  return s;
+}
+
+void HostGrid::box(int* lo, int* hi) const {
+  for (int a = 0; a < 3; ++a) lo[a] = lo_[a], hi[a] = hi_[a];
+}
+
+int64_t HostGrid::insert_key(uint64_t key) {
+  int xyz[3];
+  key_cell(key, xyz);
+  uint32_t h = cell_hash(xyz[0], xyz[1], xyz[2]) & mask_;
+  for (;;) {
+    if (keys_[h] == key) return h;
+    if (keys_[h] == kEmptyKey) {
+      keys_[h] = key;
+      start_[h] = (uint32_t)pool_.size();
+      count_[h] = cap_[h] = 0;
+      ++n_cells_;
+      return h;
+    }
+    h = (h + 1) & mask_;
+  }
+}
+
+void HostGrid::rebuild_table(size_t min_cells) {
+  // grow the table and compact the pool; cell contents are unchanged
+  std::vector<uint64_t> ok;
+  std::vector<uint32_t> os, oc;
+  ok.swap(keys_);
+  os.swap(start_);
+  oc.swap(count_);
+  std::vector<uint32_t> old_pool;
+  old_pool.swap(pool_);
+  mask_ = (uint32_t)(next_pow2(2 * min_cells + 1) - 1);
+  keys_.assign((size_t)mask_ + 1, kEmptyKey);
+  start_.assign((size_t)mask_ + 1, 0);
+  count_.assign((size_t)mask_ + 1, 0);
+  cap_.assign((size_t)mask_ + 1, 0);
+  n_cells_ = 0;
+  for (size_t s = 0; s < ok.size(); ++s) {
+    if (ok[s] == kEmptyKey || oc[s] == 0) continue;
+    const int64_t h = insert_key(ok[s]);
+    start_[h] = (uint32_t)pool_.size();
+    count_[h] = cap_[h] = oc[s];
+    pool_.insert(pool_.end(), old_pool.begin() + os[s], old_pool.begin() + os[s] + oc[s]);
+  }
+}
+
+int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads) {
+  if (n_vertices != n_vertices_) throw std::invalid_argument("update: vertex count changed (" + std::to_string(n_vertices) + " != " + std::to_string(n_vertices_) + ")");
+  const int nt = thread_count(threads);
+  clear_dirty();
+  std::vector<uint8_t> vmoved(n_vertices, 0);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t v = 0; v < n_vertices; ++v) {
+    vmoved[v] = std::memcmp(vertices + 3 * v, verts_.data() + 3 * v, 3 * sizeof(float)) != 0;
+  }
+  std::vector<int32_t> moved;
+  for (int64_t t = 0; t < n_faces_; ++t) {
+    const int32_t* f = faces_.data() + 3 * t;
+    if (vmoved[f[0]] || vmoved[f[1]] || vmoved[f[2]]) moved.push_back((int32_t)t);
+  }
+  if (moved.empty()) return 0;
+  std::memcpy(verts_.data(), vertices, sizeof(float) * 3 * n_vertices);
+  fill_triangles(moved.data(), (int64_t)moved.size(), threads);
+
+  const GridView g = view();
+  const int64_t m = (int64_t)moved.size();
+  std::vector<int32_t> new_range(6 * m);
+  std::vector<uint64_t> n_old(m + 1, 0), n_new(m + 1, 0);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t i = 0; i < m; ++i) {
+    const int64_t t = moved[i];
+    const float* p = tri_.data() + 9 * t;
+    int* r = new_range.data() + 6 * i;
+    triangle_cells(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3);
+    const int* o = tri_range_.data() + 6 * t;
+    n_old[i + 1] = (uint64_t)(o[3] - o[0] + 1) * (o[4] - o[1] + 1) * (o[5] - o[2] + 1);
+    n_new[i + 1] = (uint64_t)(r[3] - r[0] + 1) * (r[4] - r[1] + 1) * (r[5] - r[2] + 1);
+  }
+  for (int64_t i = 0; i < m; ++i) n_old[i + 1] += n_old[i], n_new[i + 1] += n_new[i];
+  for (int64_t i = 0; i < m; ++i) {
+    const int* r = new_range.data() + 6 * i;
+    for (int a = 0; a < 3; ++a) {
+      if (std::abs((double)r[a]) > kMaxCellsPerAxis || std::abs((double)r[a + 3]) > kMaxCellsPerAxis)
+        throw std::invalid_argument("update: a triangle moved more than 2^19 cells away from the grid's origin");
+    }
+  }
+  std::vector<KeyTri> rem(n_old[m]), ins(n_new[m]);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t i = 0; i < m; ++i) {
+    const uint32_t t = (uint32_t)moved[i];
+    const int* o = tri_range_.data() + 6 * (size_t)t;
+    uint64_t k = n_old[i];
+    for (int z = o[2]; z <= o[5]; ++z)
+      for (int y = o[1]; y <= o[4]; ++y)
+        for (int x = o[0]; x <= o[3]; ++x) rem[k++] = KeyTri{cell_key(x, y, z), t};
+    const int* r = new_range.data() + 6 * i;
+    k = n_new[i];
+    for (int z = r[2]; z <= r[5]; ++z)
+      for (int y = r[1]; y <= r[4]; ++y)
+        for (int x = r[0]; x <= r[3]; ++x) ins[k++] = KeyTri{cell_key(x, y, z), t};
+  }
+  if (nt > 1) {
+    __gnu_parallel::sort(rem.begin(), rem.end());
+    __gnu_parallel::sort(ins.begin(), ins.end());
+  } else {
+    std::sort(rem.begin(), rem.end());
+    std::sort(ins.begin(), ins.end());
+  }
+  // the dirty cells: every cell a moved triangle left or entered
+  dirty_keys_.clear();
+  dirty_keys_.reserve(rem.size() + ins.size());
+  {
+    size_t i = 0, j = 0;
+    while (i < rem.size() || j < ins.size()) {
+      uint64_t k;
+      if (j >= ins.size() || (i < rem.size() && rem[i].key <= ins[j].key)) k = rem[i].key;
+      else k = ins[j].key;
+      if (dirty_keys_.empty() || dirty_keys_.back() != k) dirty_keys_.push_back(k);
+      while (i < rem.size() && rem[i].key == k) ++i;
+      while (j < ins.size() && ins[j].key == k) ++j;
+    }
+  }
+  // cells entered for the first time get a slot (grow the table past half full)
+  if (2 * (n_cells_ + dirty_keys_.size()) > (uint64_t)mask_ + 1) rebuild_table(n_cells_ + dirty_keys_.size());
+  std::vector<int64_t> slot(dirty_keys_.size());
+  for (size_t c = 0; c < dirty_keys_.size(); ++c) slot[c] = insert_key(dirty_keys_[c]);
+
+  // per dirty cell: its new list = old list without the removed triangles, plus the inserted ones
+  const size_t nd = dirty_keys_.size();
+  std::vector<size_t> rb(nd + 1), ib(nd + 1);
+  {
+    size_t i = 0, j = 0;
+    for (size_t c = 0; c < nd; ++c) {
+      rb[c] = i;
+      ib[c] = j;
+      while (i < rem.size() && rem[i].key == dirty_keys_[c]) ++i;
+      while (j < ins.size() && ins[j].key == dirty_keys_[c]) ++j;
+    }
+    rb[nd] = i;
+    ib[nd] = j;
+  }
+  std::vector<uint32_t> new_count(nd);
+  std::vector<uint64_t> grow(nd + 1, 0);
+#pragma omp parallel for num_threads(nt) schedule(dynamic, 64)
+  for (int64_t c = 0; c < (int64_t)nd; ++c) {
+    const int64_t s = slot[c];
+    const uint32_t kept = count_[s] - (uint32_t)(rb[c + 1] - rb[c]);
+    new_count[c] = kept + (uint32_t)(ib[c + 1] - ib[c]);
+    grow[c + 1] = new_count[c] > cap_[s] ? 2 * (uint64_t)new_count[c] : 0;
+  }
+  for (size_t c = 0; c < nd; ++c) grow[c + 1] += grow[c];
+  const size_t base = pool_.size();
+  pool_.resize(base + grow[nd]);
+#pragma omp parallel for num_threads(nt) schedule(dynamic, 64)
+  for (int64_t c = 0; c < (int64_t)nd; ++c) {
+    const int64_t s = slot[c];
+    std::vector<uint32_t> list;
+    list.reserve(new_count[c]);
+    const KeyTri* r0 = rem.data() + rb[c];
+    const KeyTri* r1 = rem.data() + rb[c + 1];
+    for (uint32_t i = 0; i < count_[s]; ++i) {
+      const uint32_t t = pool_[start_[s] + i];
+      const bool removed = std::binary_search(r0, r1, KeyTri{dirty_keys_[c], t});
+      if (!removed) list.push_back(t);
+    }
+    for (size_t j = ib[c]; j < ib[c + 1]; ++j) list.push_back(ins[j].tri);
+    if (list.size() > cap_[s]) {
+      start_[s] = (uint32_t)(base + grow[c]);
+      cap_[s] = (uint32_t)(grow[c + 1] - grow[c]);
+    }
+    std::copy(list.begin(), list.end(), pool_.begin() + start_[s]);
+    count_[s] = (uint32_t)list.size();
+  }
+  for (int64_t i = 0; i < m; ++i) {
+    int* o = tri_range_.data() + 6 * (size_t)moved[i];
+    const int* r = new_range.data() + 6 * i;
+    for (int a = 0; a < 6; ++a) o[a] = r[a];
+    for (int a = 0; a < 3; ++a) lo_[a] = std::min(lo_[a], r[a]), hi_[a] = std::max(hi_[a], r[a + 3]);
+  }
+  for (size_t c = 0; c < nd; ++c) {
+    if (count_[slot[c]] == 0) continue;
+    int xyz[3];
+    key_cell(dirty_keys_[c], xyz);
+    set_occupied(xyz[0], xyz[1], xyz[2]);
+  }
+  if (pool_.size() > 4 * (size_t)stats_.entries + (1u << 16)) {
+    rebuild_table(n_cells_);
+    stats_.entries = pool_.size();
+  }
+
+  // the dirty set as a small hash set with its bounding box
+  dirty_mask_ = (uint32_t)(next_pow2(2 * nd + 1) - 1);
+  dirty_table_.assign((size_t)dirty_mask_ + 1, kEmptyKey);
+  for (int a = 0; a < 3; ++a) dlo_[a] = INT32_MAX, dhi_[a] = INT32_MIN;
+  for (size_t c = 0; c < nd; ++c) {
+    int xyz[3];
+    key_cell(dirty_keys_[c], xyz);
+    uint32_t h = cell_hash(xyz[0], xyz[1], xyz[2]) & dirty_mask_;
+    while (dirty_table_[h] != kEmptyKey) h = (h + 1) & dirty_mask_;
+    dirty_table_[h] = dirty_keys_[c];
+    for (int a = 0; a < 3; ++a) dlo_[a] = std::min(dlo_[a], xyz[a]), dhi_[a] = std::max(dhi_[a], xyz[a]);
+  }
+  return m;
+}
+
+}  // namespace sdprt

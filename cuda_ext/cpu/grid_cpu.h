@@ -1,0 +1,90 @@
+// The spatial hash grid on the host: built in parallel (per-triangle cell counts, prefix sums,
+// scatter, parallel sort by cell key, lock-free insertion into the cell table), and updated in
+// place when triangles move (their entries are removed from the cells they left and inserted
+// into the cells they entered; those cells become the dirty set of the next incremental trace).
+#pragma once
+#include <sdprt/grid.h>
+
+#include <string>
+#include <vector>
+
+namespace sdprt {
+
+struct GridBuildStats {
+  double seconds = 0.0;
+  uint64_t entries = 0;
+  uint64_t cells = 0;
+};
+
+class HostGrid {
+ public:
+  // vertices: V x 3 float32; faces: F x 3 int32 (validated by the caller); objects: F or nullptr.
+  // cell_size <= 0 chooses it from the mesh.
+  void build(const float* vertices, int64_t n_vertices, const int32_t* faces, int64_t n_faces,
+             const int32_t* objects, float cell_size, int threads);
+
+  // New positions of all vertices; the triangles that touch a vertex whose position changed are
+  // re-binned. Returns the number of triangles moved. Fills the dirty-cell set.
+  int64_t update(const float* vertices, int64_t n_vertices, int threads);
+
+  GridView view() const;
+
+  // The cells touched by the last update, sorted, as a view whose table holds only them; the box
+  // of the view is their bounding box.
+  GridView dirty_view() const;
+  bool has_dirty() const { return !dirty_keys_.empty(); }
+  const std::vector<uint64_t>& dirty_keys() const { return dirty_keys_; }
+  void clear_dirty();
+
+  float cell_size() const { return cell_; }
+  int64_t n_faces() const { return n_faces_; }
+  int64_t n_vertices() const { return n_vertices_; }
+  const float* triangles() const { return tri_.data(); }
+  const int32_t* objects() const { return has_objects_ ? tri_object_.data() : nullptr; }
+  const GridBuildStats& build_stats() const { return stats_; }
+  uint64_t occupied_cells() const { return n_cells_; }
+  uint64_t entries() const;
+  void box(int* lo, int* hi) const;
+
+  // Vertex positions currently binned (float32, V x 3).
+  const std::vector<float>& positions() const { return verts_; }
+
+ private:
+  void fill_triangles(const int32_t* faces_subset_or_null, int64_t count, int threads);
+  void rebuild_table(size_t min_cells);
+  int64_t insert_key(uint64_t key);  // slot of key, created if absent (single-threaded use)
+  void build_occupancy();
+  void set_occupied(int x, int y, int z);
+
+  int64_t n_vertices_ = 0, n_faces_ = 0;
+  std::vector<float> verts_;
+  std::vector<int32_t> faces_;
+  std::vector<float> tri_;
+  std::vector<int32_t> tri_object_;
+  bool has_objects_ = false;
+  std::vector<int32_t> tri_range_;  // 6 per triangle: lo xyz, hi xyz of its cells
+
+  V3 origin_{0, 0, 0};
+  float cell_ = 1.f;
+  int lo_[3] = {0, 0, 0}, hi_[3] = {-1, -1, -1};
+
+  std::vector<uint64_t> keys_;
+  std::vector<uint32_t> start_, count_, cap_;
+  uint32_t mask_ = 0;
+  uint64_t n_cells_ = 0;
+  std::vector<uint32_t> pool_;
+
+  std::vector<uint32_t> occupancy_;
+  int olo_[3] = {0, 0, 0}, odims_[3] = {0, 0, 0};
+
+  std::vector<uint64_t> dirty_keys_;
+  std::vector<uint64_t> dirty_table_;
+  uint32_t dirty_mask_ = 0;
+  int dlo_[3] = {0, 0, 0}, dhi_[3] = {-1, -1, -1};
+
+  GridBuildStats stats_;
+};
+
+float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi);
+
+}  // namespace sdprt

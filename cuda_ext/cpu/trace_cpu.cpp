@@ -1,0 +1,135 @@
+#include "trace_cpu.h"
+
+#include <omp.h>
+
+#include <sdprt/trace.h>
+
+namespace sdprt {
+
+void TraceStats::add(const TraceStats& o) {
+  rays_traced += o.rays_traced;
+  rays_skipped_hemisphere += o.rays_skipped_hemisphere;
+  rays_skipped_mask += o.rays_skipped_mask;
+  rays_skipped_clean += o.rays_skipped_clean;
+  tri_tests += o.tri_tests;
+  cells_visited += o.cells_visited;
+  words_changed += o.words_changed;
+}
+
+namespace {
+
+int thread_count(int threads) { return threads > 0 ? threads : omp_get_max_threads(); }
+
+struct RayTracer {
+  const GridView g;
+  const Method method;
+  const uint32_t n_tri;
+  bool occluded(V3 o, V3 d, float tmax, int exclude, TraceCounters& c) const {
+    if (method == Method::Grid) return occluded_grid(g, o, d, tmax, exclude, c);
+    return occluded_brute(g.tri, g.tri_object, n_tri, o, d, tmax, exclude, c);
+  }
+};
+
+}  // namespace
+
+TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, int64_t r0,
+                      int64_t r1, uint32_t* bits, int threads) {
+  const int W = words_per_vertex(in.n_dirs);
+  const RayTracer tracer{grid.view(), method, (uint32_t)grid.n_faces()};
+  std::vector<V3> dirf(in.n_dirs);
+  for (int k = 0; k < in.n_dirs; ++k)
+    dirf[k] = V3{(float)in.dirs[3 * k], (float)in.dirs[3 * k + 1], (float)in.dirs[3 * k + 2]};
+  TraceStats total;
+#pragma omp parallel num_threads(thread_count(threads))
+  {
+    TraceStats st;
+    TraceCounters cnt;
+#pragma omp for schedule(dynamic, 16) nowait
+    for (int64_t r = r0; r < r1; ++r) {
+      const double* n = in.nrm + 3 * r;
+      const V3 o = receiver_origin(in.pos + 3 * r, n, in.scale);
+      const int ex = in.exclude ? in.exclude[r] : -1;
+      const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
+      for (int w = 0; w < W; ++w) {
+        uint32_t word = 0;
+        const int k1 = min_(in.n_dirs, 32 * w + 32);
+        for (int k = 32 * w; k < k1; ++k) {
+          if (!in_front(n, in.dirs + 3 * k)) { ++st.rays_skipped_hemisphere; continue; }
+          if (m && !get_bit(m, k)) { ++st.rays_skipped_mask; continue; }
+          ++st.rays_traced;
+          if (!tracer.occluded(o, dirf[k], in.tmax, ex, cnt)) word |= bit_mask(k);
+        }
+        bits[(size_t)r * W + w] = word;
+      }
+    }
+    st.tri_tests = cnt.tri_tests;
+    st.cells_visited = cnt.cells_visited;
+#pragma omp critical
+    total.add(st);
+  }
+  return total;
+}
+
+TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t* moved, int64_t r0,
+                        int64_t r1, uint32_t* bits, std::vector<uint64_t>* changed, int threads) {
+  const int W = words_per_vertex(in.n_dirs);
+  const RayTracer tracer{grid.view(), Method::Grid, (uint32_t)grid.n_faces()};
+  const GridView dirty = grid.dirty_view();
+  const bool any_dirty = grid.has_dirty();
+  std::vector<V3> dirf(in.n_dirs);
+  for (int k = 0; k < in.n_dirs; ++k)
+    dirf[k] = V3{(float)in.dirs[3 * k], (float)in.dirs[3 * k + 1], (float)in.dirs[3 * k + 2]};
+  const int nt = thread_count(threads);
+  std::vector<std::vector<uint64_t>> changed_by_thread(nt);
+  TraceStats total;
+#pragma omp parallel num_threads(nt)
+  {
+    TraceStats st;
+    TraceCounters cnt;
+    std::vector<uint64_t>& mine = changed_by_thread[omp_get_thread_num()];
+    // static schedule: thread i owns a contiguous range, so the lists concatenate in order
+#pragma omp for schedule(static)
+    for (int64_t r = r0; r < r1; ++r) {
+      const bool full = moved && moved[r];
+      if (!full && !any_dirty) {
+        for (int k = 0; k < in.n_dirs; ++k) {
+          if (!in_front(in.nrm + 3 * r, in.dirs + 3 * k)) ++st.rays_skipped_hemisphere;
+          else if (in.mask && !get_bit(in.mask + (size_t)r * W, k)) ++st.rays_skipped_mask;
+          else ++st.rays_skipped_clean;
+        }
+        continue;
+      }
+      const double* n = in.nrm + 3 * r;
+      const V3 o = receiver_origin(in.pos + 3 * r, n, in.scale);
+      const int ex = in.exclude ? in.exclude[r] : -1;
+      const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
+      for (int w = 0; w < W; ++w) {
+        const uint32_t old = bits[(size_t)r * W + w];
+        uint32_t word = full ? 0u : old;
+        const int k1 = min_(in.n_dirs, 32 * w + 32);
+        for (int k = 32 * w; k < k1; ++k) {
+          if (!in_front(n, in.dirs + 3 * k)) { ++st.rays_skipped_hemisphere; continue; }
+          if (m && !get_bit(m, k)) { ++st.rays_skipped_mask; word &= ~bit_mask(k); continue; }
+          if (!full && !crosses_cells(dirty, o, dirf[k], in.tmax)) { ++st.rays_skipped_clean; continue; }
+          ++st.rays_traced;
+          if (tracer.occluded(o, dirf[k], in.tmax, ex, cnt)) word &= ~bit_mask(k);
+          else word |= bit_mask(k);
+        }
+        if (word != old) {
+          bits[(size_t)r * W + w] = word;
+          ++st.words_changed;
+          mine.push_back((uint64_t)r * W + w);
+        }
+      }
+    }
+    st.tri_tests = cnt.tri_tests;
+    st.cells_visited = cnt.cells_visited;
+#pragma omp critical
+    total.add(st);
+  }
+  if (changed)
+    for (auto& v : changed_by_thread) changed->insert(changed->end(), v.begin(), v.end());
+  return total;
+}
+
+}  // namespace sdprt

@@ -1,0 +1,46 @@
+// Scheduling of the host backends: receivers in parallel (OpenMP), each receiver's rays in turn.
+// What a ray computes comes from include/sdprt/trace.h, shared with the CUDA backend.
+#pragma once
+#include <cmath>
+#include <vector>
+
+#include "grid_cpu.h"
+
+namespace sdprt {
+
+struct Receivers {
+  const float* pos = nullptr;    // R x 3, float32: the vertices
+  const double* nrm = nullptr;   // R x 3: their normals
+  int64_t count = 0;
+  const double* dirs = nullptr;  // N x 3: design nodes (unit vectors)
+  int n_dirs = 0;
+  float tmax = INFINITY;         // max_distance
+  float scale = 1.f;             // largest coordinate magnitude of the receivers' object
+  const int32_t* exclude = nullptr;  // per receiver: object whose triangles do not occlude it
+  const uint32_t* mask = nullptr;    // R x W: only rays whose bit is set here are traced
+};
+
+struct TraceStats {
+  uint64_t rays_traced = 0;
+  uint64_t rays_skipped_hemisphere = 0;
+  uint64_t rays_skipped_mask = 0;
+  uint64_t rays_skipped_clean = 0;  // incremental: ray crosses no dirty cell
+  uint64_t tri_tests = 0;
+  uint64_t cells_visited = 0;
+  uint64_t words_changed = 0;
+  void add(const TraceStats& o);
+};
+
+enum class Method { Brute, Grid };
+
+// Full trace of receivers [r0, r1): writes their words of `bits` (R x W).
+TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, int64_t r0,
+                      int64_t r1, uint32_t* bits, int threads);
+
+// Incremental trace after grid.update(): receivers flagged in `moved` are traced in full, the
+// others only along rays that cross a dirty cell. Bits are updated in place; the flat indices of
+// the words that changed are appended to `changed` in increasing order.
+TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t* moved, int64_t r0,
+                        int64_t r1, uint32_t* bits, std::vector<uint64_t>* changed, int threads);
+
+}  // namespace sdprt

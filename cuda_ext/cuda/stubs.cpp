@@ -1,0 +1,16 @@
+// Linked when the CUDA toolkit was not found at build time.
+#include <stdexcept>
+
+#include "cuda_api.h"
+
+namespace sdprt {
+
+CudaInfo cuda_info() {
+  CudaInfo i;
+  i.reason = "sdprt was built without the CUDA toolkit (nvcc not found)";
+  return i;
+}
+
+int cuda_selftest() { throw std::runtime_error(cuda_info().reason); }
+
+}  // namespace sdprt

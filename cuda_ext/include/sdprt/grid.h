@@ -1,0 +1,63 @@
+// What a tracer sees of a spatial hash grid: plain pointers, so that the same view works on the
+// host and on the device. Built by grid_cpu.cpp (host) and trace_cuda.cu (device).
+#pragma once
+#include "hash.h"
+#include "vec.h"
+
+namespace sdprt {
+
+struct GridView {
+  V3 origin;          // world position of the corner of cell (0, 0, 0)
+  float cell;         // edge length of a cell
+  float inv_cell;
+  int lo[3], hi[3];   // inclusive range of cell coordinates that hold any triangle
+  // hash table of occupied cells: key, and the slice [start, start + count) of tri_index
+  const uint64_t* keys;
+  const uint32_t* start;
+  const uint32_t* count;
+  uint32_t mask;
+  const uint32_t* tri_index;
+  // triangles: 9 floats each (a, b, c), and the object each belongs to (nullptr: one object)
+  const float* tri;
+  const int32_t* tri_object;
+  // dense bit per cell over [lo, hi] (nullptr when the box is too large): empty space is skipped
+  // without probing the hash table
+  const uint32_t* occupancy;
+  int odims[3];
+  int olo[3];
+};
+
+// Cell coordinate along one axis of a world coordinate.
+SDPRT_HD int cell_coord(float p, float origin, float inv_cell) {
+  const float f = (p - origin) * inv_cell;
+  // floor without calling into libm, valid for |f| < 2^31
+  int i = (int)f;
+  if ((float)i > f) --i;
+  return i;
+}
+
+SDPRT_HD bool occupied_bit(const GridView& g, int x, int y, int z) {
+  if (!g.occupancy) return true;
+  const int ox = x - g.olo[0], oy = y - g.olo[1], oz = z - g.olo[2];
+  if (ox < 0 || oy < 0 || oz < 0 || ox >= g.odims[0] || oy >= g.odims[1] || oz >= g.odims[2])
+    return true;  // outside the bitmap: ask the table
+  const uint64_t i = ((uint64_t)oz * (uint64_t)g.odims[1] + (uint64_t)oy) * (uint64_t)g.odims[0] + (uint64_t)ox;
+  return (g.occupancy[i >> 5] >> (i & 31)) & 1u;
+}
+
+// Conservative cell range of a triangle: its bounding box grown by a small fraction of a cell,
+// so that the rounding of the traversal at cell faces can never lose a triangle.
+constexpr float kCellPad = 1.0f / 64.0f;
+
+SDPRT_HD void triangle_cells(const GridView& g, V3 a, V3 b, V3 c, int* lo, int* hi) {
+  const V3 mn = vmin(vmin(a, b), c), mx = vmax(vmax(a, b), c);
+  const float pad = g.cell * kCellPad;
+  lo[0] = cell_coord(mn.x - pad, g.origin.x, g.inv_cell);
+  lo[1] = cell_coord(mn.y - pad, g.origin.y, g.inv_cell);
+  lo[2] = cell_coord(mn.z - pad, g.origin.z, g.inv_cell);
+  hi[0] = cell_coord(mx.x + pad, g.origin.x, g.inv_cell);
+  hi[1] = cell_coord(mx.y + pad, g.origin.y, g.inv_cell);
+  hi[2] = cell_coord(mx.z + pad, g.origin.z, g.inv_cell);
+}
+
+}  // namespace sdprt

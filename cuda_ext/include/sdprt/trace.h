@@ -1,0 +1,92 @@
+// Where a bit of visibility is born: one ray from an offset vertex along a design node, against
+// the triangles of a grid cell by cell (any hit ends it), or against every triangle (brute force).
+#pragma once
+#include "bits.h"
+#include "dda.h"
+#include "offset.h"
+#include "ray_triangle.h"
+
+namespace sdprt {
+
+// Triangles of an object other than `exclude` count as occluders; exclude < 0 keeps them all.
+SDPRT_HD bool counts_as_occluder(const int32_t* tri_object, uint32_t t, int exclude) {
+  return exclude < 0 || !tri_object || tri_object[t] != exclude;
+}
+
+struct TraceCounters {
+  uint64_t tri_tests = 0;
+  uint64_t cells_visited = 0;
+};
+
+SDPRT_HD bool test_cell(const GridView& g, const RayPre& r, int x, int y, int z, int exclude,
+                        TraceCounters& cnt) {
+  ++cnt.cells_visited;
+  if (!occupied_bit(g, x, y, z)) return false;
+  const int64_t slot = find_slot(g.keys, g.mask, x, y, z);
+  if (slot < 0) return false;
+  const uint32_t b = g.start[slot], n = g.count[slot];
+  for (uint32_t i = 0; i < n; ++i) {
+    const uint32_t t = g.tri_index[b + i];
+    if (!counts_as_occluder(g.tri_object, t, exclude)) continue;
+    ++cnt.tri_tests;
+    const float* p = g.tri + 9 * (size_t)t;
+    if (hit_any(r, load_v3(p), load_v3(p + 3), load_v3(p + 6))) return true;
+  }
+  return false;
+}
+
+SDPRT_HD bool occluded_grid(const GridView& g, V3 org, V3 dir, float tmax, int exclude,
+                            TraceCounters& cnt) {
+  if (g.hi[0] < g.lo[0]) return false;  // no triangles
+  DdaState s = dda_begin(g, g.lo, g.hi, org, dir, tmax);
+  if (!s.alive) return false;
+  const RayPre r = make_ray(org, dir, tmax);
+  do {
+    if (test_cell(g, r, s.c[0], s.c[1], s.c[2], exclude, cnt)) return true;
+  } while (dda_step(g, s, org));
+  return false;
+}
+
+SDPRT_HD bool occluded_brute(const float* tri, const int32_t* tri_object, uint32_t n_tri, V3 org,
+                             V3 dir, float tmax, int exclude, TraceCounters& cnt) {
+  const RayPre r = make_ray(org, dir, tmax);
+  for (uint32_t t = 0; t < n_tri; ++t) {
+    if (!counts_as_occluder(tri_object, t, exclude)) continue;
+    ++cnt.tri_tests;
+    const float* p = tri + 9 * (size_t)t;
+    if (hit_any(r, load_v3(p), load_v3(p + 3), load_v3(p + 6))) return true;
+  }
+  return false;
+}
+
+// A ray is traced only toward the front hemisphere of the receiver: n·x > 0, in double so that
+// the host and the device agree on the sign of every product.
+SDPRT_HD bool in_front(const double* n, const double* x) {
+  const double a = n[0] * x[0];
+  const double b = n[1] * x[1];
+  const double c = n[2] * x[2];
+  return (a + b) + c > 0.0;
+}
+
+}  // namespace sdprt
+
+namespace sdprt {
+
+// Does the segment cross any cell of a cell set (the dirty cells of an update)? Traverses the
+// set's bounding box alone and probes the set's own small table.
+SDPRT_HD bool crosses_cells(const GridView& d, V3 org, V3 dir, float tmax) {
+  if (d.hi[0] < d.lo[0]) return false;
+  DdaState s = dda_begin(d, d.lo, d.hi, org, dir, tmax);
+  if (!s.alive) return false;
+  do {
+    if (find_slot(d.keys, d.mask, s.c[0], s.c[1], s.c[2]) >= 0) return true;
+  } while (dda_step(d, s, org));
+  return false;
+}
+
+// The ray of receiver (p, n) toward node x, as both backends build it.
+SDPRT_HD V3 receiver_origin(const float* p, const double* n, float scale) {
+  return offset_origin(load_v3(p), V3{(float)n[0], (float)n[1], (float)n[2]}, scale);
+}
+
+}  // namespace sdprt
