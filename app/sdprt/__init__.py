@@ -3,6 +3,6 @@ SDPRT environment lighting for static and moving triangle meshes."""
 
 __version__ = "0.1.0"
 
-from .backends import backends  # noqa: E402
+from .backend_info import backends  # noqa: E402
 
 __all__ = ["backends", "__version__"]

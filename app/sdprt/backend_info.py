@@ -29,26 +29,35 @@ def _gl_depth_status() -> tuple[bool, str]:
     return True, ""
 
 
+def status(name: str) -> dict:
+    """{"compiled": bool, "available": bool, "reason": str} for one backend."""
+    if name not in NAMES:
+        raise ValueError(f"unknown backend {name!r}; expected one of {', '.join(NAMES)}")
+    if name == "gl-depth":
+        if "gl-depth" not in _GL_CACHE:
+            ok, why_gl = _gl_depth_status()
+            _GL_CACHE["gl-depth"] = {"compiled": True, "available": ok, "reason": why_gl}
+        return dict(_GL_CACHE["gl-depth"])
+    core, why = _core()
+    if core is None:
+        return {"compiled": False, "available": False, "reason": why}
+    if name == "cuda":
+        info = core.cuda_info()
+        return {"compiled": bool(info["compiled"]), "available": bool(info["available"]),
+                "reason": info["reason"], "device": info["device"]}
+    return {"compiled": True, "available": True, "reason": ""}
+
+
+_GL_CACHE: dict = {}
+
+
 def backends() -> dict[str, dict]:
     """One entry per backend: {"compiled": bool, "available": bool, "reason": str}."""
-    core, why = _core()
-    out: dict[str, dict] = {}
-    for name in ("brute", "cpu"):
-        out[name] = {"compiled": core is not None, "available": core is not None, "reason": why}
-    if core is None:
-        out["cuda"] = {"compiled": False, "available": False, "reason": why}
-    else:
-        info = core.cuda_info()
-        out["cuda"] = {"compiled": bool(info["compiled"]), "available": bool(info["available"]),
-                       "reason": info["reason"], "device": info["device"]}
-    ok, why_gl = _gl_depth_status()
-    out["gl-depth"] = {"compiled": True, "available": ok, "reason": why_gl}
-    return out
+    return {name: status(name) for name in NAMES}
 
 
 def best_available() -> str:
-    b = backends()
     for name in ("cuda", "cpu"):
-        if b[name]["available"]:
+        if status(name)["available"]:
             return name
-    raise RuntimeError("no visibility backend can run here: " + b["cpu"]["reason"])
+    raise RuntimeError("no visibility backend can run here: " + status("cpu")["reason"])

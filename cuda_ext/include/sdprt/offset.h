@@ -1,8 +1,10 @@
 // Ray origins off the surface, after C. Wächter and N. Binder, "A Fast and Robust Method for
-// Avoiding Self-Intersection", Ray Tracing Gems, ch. 6 (2019): move the point along the normal by a
-// fixed number of float ulps of each coordinate. Their fixed fallback near the origin (1/32 and
-// 2^-16 in absolute units) would make the offset depend on the scene's scale; here the ulp is
-// taken of max(|p_i|, scale/32), where `scale` is the largest coordinate magnitude of the
+// Avoiding Self-Intersection", Ray Tracing Gems, ch. 6 (2019): the offset is a fixed number of
+// float ulps, so that it follows the precision of the coordinates and not the scene's units.
+// Two changes from the chapter: the offset runs along the normal itself, sized by the ulp of the
+// point's largest coordinate (per-axis ulps tilt it away from the normal, up to ~60 degrees,
+// and push origins under concave creases); and their fixed absolute fallback near the origin
+// (1/32, 2^-16) is replaced by one relative to `scale`, the largest coordinate magnitude of the
 // receiver's object. Scaling a scene by 2^k then scales every offset by exactly 2^k.
 #pragma once
 #include "vec.h"
@@ -18,14 +20,10 @@ SDPRT_HD float ulp_of(float x) {
   return bits_float(e - (23u << 23));
 }
 
-SDPRT_HD float offset_coord(float p, float n, float scale) {
-  const float base = max_(absf(p), scale * 0.03125f);
-  return p + n * (kOffsetUlps * ulp_of(base));
-}
-
 SDPRT_HD V3 offset_origin(V3 p, V3 n, float scale) {
-  return V3{offset_coord(p.x, n.x, scale), offset_coord(p.y, n.y, scale),
-            offset_coord(p.z, n.z, scale)};
+  const float m = max_(max_(absf(p.x), absf(p.y)), max_(absf(p.z), scale * 0.03125f));
+  const float d = kOffsetUlps * ulp_of(m);
+  return V3{p.x + n.x * d, p.y + n.y * d, p.z + n.z * d};
 }
 
 }  // namespace sdprt

@@ -1,0 +1,108 @@
+"""`sdprt bake`: visibility bits and AO of a mesh file (or, later, a scene) into an .npz.
+
+The last line on stdout is one JSON object with the facts of the bake."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def add_parser(sub):
+    p = sub.add_parser("bake", help="compute per-vertex visibility bits and AO of a mesh or scene",
+                       description="Compute per-vertex visibility bits at the nodes of a point set, and AO.")
+    p.add_argument("input", help="a mesh file that trimesh reads (OBJ, PLY, STL, GLB, OFF, ...) or a scene (.toml or shipped name)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--t", type=int, default=None, help="order of the shipped spherical design (default 21)")
+    g.add_argument("--points", type=Path, help="a file of 'x y z' unit rows, equal weights")
+    p.add_argument("--backend", default="cpu", choices=["brute", "cpu", "cuda", "gl-depth", "auto"])
+    p.add_argument("--max-distance", type=float, default=math.inf, help="AO ray length (default unbounded)")
+    p.add_argument("--cell-size", type=float, default=0.0, help="grid cell size (default: chosen from the mesh)")
+    p.add_argument("--threads", type=int, default=0, help="CPU threads (default: all)")
+    p.add_argument("--gl-resolution", type=int, default=None, help="gl-depth: cube face resolution")
+    p.add_argument("--frame", type=int, default=None, help="scene: bake the state at this frame")
+    p.add_argument("--incremental", action="store_true",
+                   help="scene: bake frame 0, then step incrementally to --frame")
+    p.add_argument("--out", type=Path, default=None, help="output .npz (default: INPUT stem + .bake.npz)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _points(args):
+    from . import designs
+
+    if args.points is not None:
+        return designs.from_file(args.points)
+    return designs.load(args.t if args.t is not None else 21)
+
+
+def write_npz_atomic(path: Path, **arrays) -> None:
+    """Write to a temporary file in the same folder and rename it into place: an interrupted
+    write never leaves a corrupt file under the final name."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def _is_scene(inp: str) -> bool:
+    p = Path(inp)
+    return p.suffix.lower() == ".toml" or (not p.exists() and p.suffix == "")
+
+
+def run(args) -> int:
+    from . import visibility
+    from .mesh import load_mesh
+
+    if _is_scene(args.input):
+        from . import dynamic
+
+        return dynamic.bake_scene_cli(args)
+    if args.frame is not None or args.incremental:
+        raise ValueError("--frame and --incremental apply to scene files, not to a mesh file")
+    t_start = time.perf_counter()
+    mesh = load_mesh(args.input)
+    points, weights = _points(args)
+    res = visibility.bake(mesh.vertices, mesh.faces, mesh.normals, points, weights, backend=args.backend,
+                          max_distance=args.max_distance, cell_size=args.cell_size, threads=args.threads,
+                          progress=False if args.no_progress else None, gl_resolution=args.gl_resolution)
+    ao = res.ao()
+    aon = res.ao_normalized()
+    out = args.out or Path(Path(args.input).stem + ".bake.npz")
+    write_npz_atomic(out, bits=res.bits, ao=ao.astype(np.float32), ao_normalized=aon.astype(np.float32),
+                     directions=points, weights=weights, vertices=mesh.vertices, normals=mesh.normals,
+                     faces=mesh.faces)
+    total = time.perf_counter() - t_start
+    s = res.stats
+    seconds_trace = float(s.get("seconds_trace", s.get("seconds_total", 0.0)))
+    info = {
+        "input": str(args.input), "out": str(out), "vertices": mesh.n_vertices, "faces": mesh.n_faces,
+        "directions": len(points), "backend": res.backend,
+        "max_distance": None if math.isinf(args.max_distance) else args.max_distance,
+        "rays_traced": int(s.get("rays_traced", 0)),
+        "rays_skipped_hemisphere": int(s.get("rays_skipped_hemisphere", 0)),
+        "seconds_build": float(s.get("seconds_build", 0.0)), "seconds_trace": seconds_trace,
+        "seconds_total": total,
+        "mrays_per_s": (s.get("rays_traced", 0) / seconds_trace / 1e6) if seconds_trace > 0 else None,
+        "ao_mean": float(ao.mean()), "ao_normalized_mean": float(aon.mean()),
+    }
+    for k in ("cell_size", "occupied_cells", "grid_entries", "resolution", "device"):
+        if k in s:
+            info[k] = s[k]
+    print(json.dumps(info))
+    return 0

@@ -1,0 +1,39 @@
+"""Progress for long work: a bar on stderr that appears only once the work has taken a second."""
+
+from __future__ import annotations
+
+import sys
+import time
+from contextlib import contextmanager
+
+
+@contextmanager
+def progress_bar(description: str, total: int, enabled: bool = True, delay: float = 1.0):
+    """Yields update(done) -> None. The bar (rich, with ETA) starts after `delay` seconds."""
+    if not enabled or not sys.stderr:
+        yield lambda done: None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    start = time.perf_counter()
+    state = {"bar": None, "task": None}
+    console = Console(file=sys.stderr)
+
+    def update(done: int) -> None:
+        if state["bar"] is None:
+            if time.perf_counter() - start < delay:
+                return
+            bar = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                           TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console,
+                           transient=False)
+            bar.start()
+            state["bar"], state["task"] = bar, bar.add_task(description, total=total)
+        state["bar"].update(state["task"], completed=done)
+
+    try:
+        yield update
+    finally:
+        if state["bar"] is not None:
+            state["bar"].update(state["task"], completed=total)
+            state["bar"].stop()

@@ -1,0 +1,191 @@
+"""Per-vertex visibility at the nodes of a point set, and the AO it gives.
+
+Where a bit is born: `bake` hands validated arrays to a backend. The `brute` and `cpu` backends
+(sdprt._core, cuda_ext/cpu) and `cuda` (cuda_ext/cuda) share the ray code of
+cuda_ext/include/sdprt; `gl-depth` (sdprt.gl_depth) is the depth-buffer method of the paper."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import backend_info as _backends
+from .mesh import from_arrays
+
+BACKENDS = ("brute", "cpu", "cuda", "gl-depth", "auto")
+
+
+def words_per_vertex(n: int) -> int:
+    return (n + 31) // 32
+
+
+def unpack_bits(bits: np.ndarray, n: int) -> np.ndarray:
+    """(V, W) uint32 -> (V, n) bool, bit k of a vertex in word k // 32 at bit k % 32."""
+    b = np.ascontiguousarray(bits, dtype="<u4")
+    as_bytes = b.view(np.uint8).reshape(len(b), -1)
+    return np.unpackbits(as_bytes, axis=1, bitorder="little")[:, :n].astype(bool)
+
+
+def pack_bits(v: np.ndarray) -> np.ndarray:
+    """(V, n) bool -> (V, ceil(n/32)) uint32; the inverse of unpack_bits."""
+    v = np.asarray(v, dtype=bool)
+    n = v.shape[1]
+    w = words_per_vertex(n)
+    padded = np.zeros((len(v), 32 * w), dtype=bool)
+    padded[:, :n] = v
+    return np.packbits(padded, axis=1, bitorder="little").view("<u4").reshape(len(v), w).astype(np.uint32)
+
+
+def validate_points(points, weights=None) -> tuple[np.ndarray, np.ndarray]:
+    x = np.asarray(points, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {x.shape}")
+    if len(x) == 0:
+        raise ValueError("points: the point set is empty")
+    if not np.isfinite(x).all():
+        raise ValueError(f"points: row {int(np.flatnonzero(~np.isfinite(x).all(1))[0])} is not finite")
+    norm = np.linalg.norm(x, axis=1)
+    bad = np.abs(norm - 1.0) > 1e-6
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"points: row {i} is not a unit vector (|x| = {norm[i]:.9g})")
+    if weights is None:
+        w = np.full(len(x), 1.0 / len(x))
+    else:
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != (len(x),):
+            raise ValueError(f"weights must have shape ({len(x)},), got {w.shape}")
+        if not np.isfinite(w).all() or abs(w.sum() - 1.0) > 1e-9:
+            raise ValueError(f"weights must be finite and sum to 1 (they sum to {w.sum():.12g})")
+    return x, w
+
+
+def cosine_weights(normals: np.ndarray, points: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """(n_p . x_k)_+ for all vertices and nodes, float64, (V, N)."""
+    return np.maximum(normals @ points.T, 0.0)
+
+
+@dataclass
+class BakeResult:
+    bits: np.ndarray  # (V, W) uint32
+    points: np.ndarray  # (N, 3) float64
+    weights: np.ndarray  # (N,) float64, sum 1
+    normals: np.ndarray  # (V, 3) float64
+    backend: str
+    max_distance: float = math.inf
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def n_points(self) -> int:
+        return len(self.points)
+
+    def visible(self) -> np.ndarray:
+        return unpack_bits(self.bits, self.n_points)
+
+    def _weighted_sums(self, chunk: int = 8192) -> tuple[np.ndarray, np.ndarray]:
+        vis = np.empty(len(self.bits))
+        full = np.empty(len(self.bits))
+        for a in range(0, len(self.bits), chunk):
+            b = min(a + chunk, len(self.bits))
+            cos = cosine_weights(self.normals[a:b], self.points) * self.weights
+            v = unpack_bits(self.bits[a:b], self.n_points)
+            vis[a:b] = 4.0 * np.where(v, cos, 0.0).sum(1)
+            full[a:b] = 4.0 * cos.sum(1)
+        return vis, full
+
+    def ao(self) -> np.ndarray:
+        """The paper's formula (3): A_p = 4 sum_k w_k V_p(x_k) (n_p . x_k)_+ (open vertex ~ 1)."""
+        return self._weighted_sums()[0]
+
+    def ao_normalized(self) -> np.ndarray:
+        """A_p divided by 4 sum_k w_k (n_p . x_k)_+, so that an open vertex is exactly 1."""
+        vis, full = self._weighted_sums()
+        out = np.zeros_like(vis)
+        ok = full > 0
+        out[ok] = vis[ok] / full[ok]
+        return out
+
+
+def offset_scale(vertices32: np.ndarray) -> float:
+    """The magnitude the ray-origin offset is relative to (cuda_ext/include/sdprt/offset.h)."""
+    s = float(np.abs(vertices32).max()) if len(vertices32) else 1.0
+    return s if s > 0 else 1.0
+
+
+def resolve_backend(backend: str) -> str:
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; expected one of {', '.join(BACKENDS)}")
+    if backend == "auto":
+        return _backends.best_available()
+    info = _backends.status(backend)
+    if not info["available"]:
+        raise RuntimeError(f"backend {backend!r} cannot run here: {info['reason']}")
+    return backend
+
+
+def bake(vertices, faces, normals=None, points=None, weights=None, backend: str = "cpu",
+         max_distance: float = math.inf, cell_size: float = 0.0, threads: int = 0,
+         progress: bool | None = None, gl_resolution: int | None = None) -> BakeResult:
+    """Visibility bits of every vertex at every node of `points`.
+
+    A bit is 1 iff n.x > 0 and no triangle meets the ray from the offset vertex along x within
+    max_distance. `progress`: None shows a bar on stderr when the bake takes over a second."""
+    if points is None:
+        from . import designs
+
+        points, weights = designs.load(21)
+    mesh = from_arrays(vertices, faces, normals)
+    x, w = validate_points(points, weights)
+    max_distance = float(max_distance)
+    if not (max_distance > 0):
+        raise ValueError(f"max_distance must be positive, got {max_distance}")
+    name = resolve_backend(backend)
+    if name == "gl-depth":
+        from . import gl_depth
+
+        bits, stats = gl_depth.bake_depth(mesh.vertices, mesh.faces, mesh.normals, x, max_distance=max_distance,
+                                          resolution=gl_resolution, progress=progress)
+        return BakeResult(bits, x, w, mesh.normals, name, max_distance, stats)
+    if name == "cuda":
+        from . import cuda_backend
+
+        bits, stats = cuda_backend.bake(mesh, x, max_distance, cell_size, progress)
+        return BakeResult(bits, x, w, mesh.normals, name, max_distance, stats)
+    bits, stats = trace_cpu(mesh.vertices, mesh.faces, mesh.normals, x, max_distance,
+                            method="brute" if name == "brute" else "grid", cell_size=cell_size,
+                            threads=threads, progress=progress)
+    return BakeResult(bits, x, w, mesh.normals, name, max_distance, stats)
+
+
+def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="grid", cell_size=0.0,
+              threads=0, progress=None):
+    from . import _core
+    from .progress import progress_bar
+
+    v32 = np.ascontiguousarray(vertices, dtype=np.float32)
+    f32 = np.ascontiguousarray(faces, dtype=np.int32)
+    nrm = np.ascontiguousarray(normals, dtype=np.float64)
+    x = np.ascontiguousarray(points, dtype=np.float64)
+    t0 = time.perf_counter()
+    grid = _core.Grid(v32, f32, None, float(cell_size), int(threads))
+    t1 = time.perf_counter()
+    n_recv = len(v32)
+    bits = np.zeros((n_recv, words_per_vertex(len(x))), dtype=np.uint32)
+    scale = offset_scale(v32)
+    tmax = float(max_distance) if math.isfinite(max_distance) else math.inf
+    totals: dict = {}
+    chunk = max(256, n_recv // 200)
+    with progress_bar(f"tracing ({method})", n_recv, enabled=progress is not False) as update:
+        for r0 in range(0, n_recv, chunk):
+            r1 = min(n_recv, r0 + chunk)
+            s = _core.trace(grid, v32, nrm, x, bits, r0, r1, tmax, scale, None, None, method, int(threads))
+            for k, val in s.items():
+                totals[k] = totals.get(k, 0) + val
+            update(r1)
+    t2 = time.perf_counter()
+    totals.update(seconds_build=(t1 - t0) if method == "grid" else 0.0, seconds_trace=t2 - t1,
+                  cell_size=grid.cell_size, occupied_cells=grid.occupied_cells, grid_entries=grid.entries)
+    return bits, totals
