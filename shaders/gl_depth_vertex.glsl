@@ -1,0 +1,13 @@
+#version 430
+// gl-depth backend (sdprt.gl_depth): the model is drawn once per receiver (one instance each);
+// positions become relative to the receiver's offset ray origin here, in float32 on coordinates
+// already centred on the model, so the six face projections need no matrices.
+in vec3 in_pos;
+in vec3 in_origin;  // per instance
+out vec3 v_q;
+flat out int v_instance;
+
+void main() {
+  v_q = in_pos - in_origin;
+  v_instance = gl_InstanceID;
+}
