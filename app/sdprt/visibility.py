@@ -109,6 +109,20 @@ class BakeResult:
         return out
 
 
+def device_coordinates(vertices, center=None) -> tuple[np.ndarray, np.ndarray]:
+    """float32 geometry relative to `center` (default: the middle of the bounding box), taken in
+    float64 before rounding: moving a scene far from the origin then costs no precision, and
+    float32 holds the shape as well as it would at the origin (DESIGN.md invariant 3)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    if center is None:
+        center = 0.5 * (v.min(axis=0) + v.max(axis=0))
+    center = np.asarray(center, dtype=np.float64)
+    rel = v - center
+    if len(rel) and np.abs(rel).max() >= 3.0e38:
+        raise ValueError("coordinates relative to the scene centre overflow float32")
+    return np.ascontiguousarray(rel, dtype=np.float32), center
+
+
 def offset_scale(vertices32: np.ndarray) -> float:
     """The magnitude the ray-origin offset is relative to (cuda_ext/include/sdprt/offset.h)."""
     s = float(np.abs(vertices32).max()) if len(vertices32) else 1.0
@@ -161,27 +175,34 @@ def bake(vertices, faces, normals=None, points=None, weights=None, backend: str 
 
 
 def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="grid", cell_size=0.0,
-              threads=0, progress=None):
+              threads=0, progress=None, receivers=None):
+    """Bits of the vertices (or of the vertex indices `receivers`) against the whole mesh."""
     from . import _core
     from .progress import progress_bar
 
-    v32 = np.ascontiguousarray(vertices, dtype=np.float32)
+    v32, _ = device_coordinates(vertices)
     f32 = np.ascontiguousarray(faces, dtype=np.int32)
-    nrm = np.ascontiguousarray(normals, dtype=np.float64)
     x = np.ascontiguousarray(points, dtype=np.float64)
     t0 = time.perf_counter()
     grid = _core.Grid(v32, f32, None, float(cell_size), int(threads))
     t1 = time.perf_counter()
-    n_recv = len(v32)
-    bits = np.zeros((n_recv, words_per_vertex(len(x))), dtype=np.uint32)
     scale = offset_scale(v32)
+    if receivers is None:
+        pos = v32
+        nrm = np.ascontiguousarray(normals, dtype=np.float64)
+    else:
+        idx = np.asarray(receivers, dtype=np.int64)
+        pos = np.ascontiguousarray(v32[idx])
+        nrm = np.ascontiguousarray(np.asarray(normals, dtype=np.float64)[idx])
+    n_recv = len(pos)
+    bits = np.zeros((n_recv, words_per_vertex(len(x))), dtype=np.uint32)
     tmax = float(max_distance) if math.isfinite(max_distance) else math.inf
     totals: dict = {}
     chunk = max(256, n_recv // 200)
     with progress_bar(f"tracing ({method})", n_recv, enabled=progress is not False) as update:
         for r0 in range(0, n_recv, chunk):
             r1 = min(n_recv, r0 + chunk)
-            s = _core.trace(grid, v32, nrm, x, bits, r0, r1, tmax, scale, None, None, method, int(threads))
+            s = _core.trace(grid, pos, nrm, x, bits, r0, r1, tmax, scale, None, None, method, int(threads))
             for k, val in s.items():
                 totals[k] = totals.get(k, 0) + val
             update(r1)

@@ -1,0 +1,42 @@
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+
+def shared_dir() -> Path | None:
+    """The project's shared data (meshes, references), beside the checkout; None when absent."""
+    env = os.environ.get("SDPRT_SHARED")
+    cands = [Path(env)] if env else []
+    cands.append(Path(__file__).resolve().parents[1].parent / "shared")
+    for c in cands:
+        if (c / "reference").is_dir():
+            return c
+    return None
+
+
+@pytest.fixture(scope="session")
+def shared():
+    d = shared_dir()
+    if d is None:
+        pytest.skip("../shared (meshes and references) is not present")
+    return d
+
+
+@pytest.fixture(scope="session")
+def t21():
+    from sdprt import designs
+
+    return designs.load(21)
+
+
+def random_rotation(rng) -> np.ndarray:
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    a, b, c, d = q
+    return np.array([
+        [a * a + b * b - c * c - d * d, 2 * (b * c - a * d), 2 * (b * d + a * c)],
+        [2 * (b * c + a * d), a * a - b * b + c * c - d * d, 2 * (c * d - a * b)],
+        [2 * (b * d - a * c), 2 * (c * d + a * b), a * a - b * b - c * c + d * d],
+    ])

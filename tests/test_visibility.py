@@ -1,0 +1,338 @@
+"""Exactness and accuracy of the CPU visibility backends (issue 3, DESIGN.md invariants 1, 3, 5)."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import random_rotation
+from sdprt import mesh as M
+from sdprt import visibility as V
+
+
+def bake_both(v, f, n, x, receivers=None, **kw):
+    a, sa = V.trace_cpu(v, f, n, x, method="grid", receivers=receivers, progress=False, **kw)
+    b, sb = V.trace_cpu(v, f, n, x, method="brute", receivers=receivers, progress=False, **kw)
+    return a, b, sa, sb
+
+
+def soup(rng, n_tri, spread=1.0, size=0.3):
+    c = rng.uniform(-spread, spread, size=(n_tri, 1, 3))
+    v = (c + rng.normal(scale=size, size=(n_tri, 3, 3))).reshape(-1, 3)
+    f = np.arange(3 * n_tri).reshape(-1, 3)
+    n = rng.normal(size=v.shape)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return v, f, n
+
+
+# -- the grid only prunes: cpu == brute, bit for bit ---------------------------------------------
+
+@pytest.mark.parametrize("seed", range(4))
+def test_cpu_equals_brute_random_soups(seed, t21):
+    rng = np.random.default_rng(seed)
+    x, _ = t21
+    v, f, n = soup(rng, 300)
+    for cell in (0.0, 0.05, 0.4):
+        a, b, _, _ = bake_both(v, f, n, x, cell_size=cell)
+        assert np.array_equal(a, b), f"cell size {cell}"
+        assert 0 < np.unpackbits(a.view(np.uint8)).sum() < a.size * 32  # neither all open nor all shut
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_cpu_equals_brute_closed_meshes_under_motion(seed, t21):
+    rng = np.random.default_rng(100 + seed)
+    x, _ = t21
+    parts = [trimesh.creation.icosphere(2, radius=0.5), trimesh.creation.box((1.5, 0.2, 1.5)),
+             trimesh.creation.torus(0.6, 0.15, major_sections=24, minor_sections=12)]
+    offs = [(0, 0.5, 0), (0, -0.1, 0), (0.3, 0.5, 0.1)]
+    m = trimesh.util.concatenate([p.apply_translation(o) for p, o in zip(parts, offs)])
+    R = random_rotation(rng)
+    t = rng.uniform(-50, 50, size=3)
+    v = m.vertices @ R.T + t
+    n = M.area_weighted_normals(v, m.faces)
+    for threads in (1, 2):
+        a, b, _, _ = bake_both(v, m.faces, n, x, threads=threads)
+        assert np.array_equal(a, b), f"threads {threads}"
+
+
+def test_cpu_equals_brute_on_shared_meshes(shared, t21):
+    x, _ = t21
+    rng = np.random.default_rng(7)
+    for name in ("spot", "stanford-bunny", "buddha-100k"):
+        m = M.load_mesh(shared / "reference" / f"{name}.ply")
+        idx = rng.choice(m.n_vertices, size=24, replace=False)
+        a, b, sa, _ = bake_both(m.vertices, m.faces, m.normals, x, receivers=idx)
+        assert np.array_equal(a, b), name
+        assert sa["rays_traced"] > 0
+
+
+def test_deterministic_over_threads_and_cell_sizes(shared, t21):
+    x, _ = t21
+    m = M.load_mesh(shared / "reference" / "spot.ply")
+    ref, _ = V.trace_cpu(m.vertices, m.faces, m.normals, x, threads=1, progress=False)
+    for threads, cell in ((2, 0.0), (2, 0.02), (1, 0.2)):
+        b, _ = V.trace_cpu(m.vertices, m.faces, m.normals, x, threads=threads, cell_size=cell, progress=False)
+        assert np.array_equal(ref, b), (threads, cell)
+
+
+# -- analytic cases -----------------------------------------------------------------------------
+
+def plane(size=10.0, n=20, y=0.0):
+    g = np.linspace(-size / 2, size / 2, n + 1)
+    xx, zz = np.meshgrid(g, g)
+    v = np.stack([xx.ravel(), np.full(xx.size, y), zz.ravel()], 1)
+    i = np.arange(n)
+    a = (i[:, None] * (n + 1) + i[None, :]).ravel()
+    f = np.concatenate([np.stack([a, a + n + 1, a + 1], 1), np.stack([a + 1, a + n + 1, a + n + 2], 1)])
+    return v, f
+
+
+def test_vertex_on_plane_is_open(t21):
+    x, w = t21
+    v, f = plane()
+    r = V.bake(v, f, None, x, w)
+    centre = np.argmin(np.linalg.norm(v, axis=1))
+    assert np.all(r.ao_normalized()[centre] == 1.0)
+    # the hemisphere rule: exactly the nodes with y > 0 are set
+    assert np.array_equal(r.visible()[centre], x[:, 1] > 0)
+
+
+def test_inside_closed_box_and_sphere_all_shut(t21):
+    x, w = t21
+    for m in (trimesh.creation.box((2, 2, 2)), trimesh.creation.icosphere(3)):
+        inner = m.copy()
+        inner.vertices *= 0.5
+        both = trimesh.util.concatenate([m, inner])
+        n = M.area_weighted_normals(both.vertices, both.faces)
+        r = V.bake(both.vertices, both.faces, n, x, w)
+        nin = len(m.vertices)
+        assert not r.bits[nin:].any()          # every ray of the inner surface hits the outer one
+        assert r.ao_normalized()[:nin].min() == 1.0  # the outer surface is open (convex)
+
+
+def test_foot_of_wall_is_half_open(t21):
+    x, w = t21
+    pv, pf = plane(size=200.0, n=2)
+    # wall: the plane z = 0, x in [-100, 100], y in [0, 100], facing +z
+    wv = np.array([[-100, 0, 0], [100, 0, 0], [100, 100, 0], [-100, 100, 0]], float)
+    wf = np.array([[0, 1, 2], [0, 2, 3]]) + len(pv)
+    rv = np.array([[0.0, 0.0, 1e-3]])  # receiver at the foot of the wall, on the floor
+    v = np.concatenate([pv, wv, rv])
+    f = np.concatenate([pf, wf])
+    n = np.zeros_like(v)
+    n[-1] = (0, 1, 0)
+    bits, _ = V.trace_cpu(v, f, n, x, receivers=[len(v) - 1], progress=False)
+    r = V.BakeResult(bits, x, w, n[-1:], "cpu")
+    # exactly the nodes with y > 0 and z > 0 remain: half of the hemisphere by symmetry of the design
+    vis = r.visible()[0]
+    assert np.array_equal(vis, (x[:, 1] > 0) & (x[:, 2] > 0))
+    assert abs(r.ao_normalized()[0] - 0.5) < 0.02
+
+
+def test_max_distance_cuts_rays(t21):
+    x, w = t21
+    pv, pf = plane(size=4.0, n=2)
+    cv, cf = plane(size=4.0, n=2, y=1.0)  # a ceiling 1 above
+    v = np.concatenate([pv, cv])
+    f = np.concatenate([pf, cf + len(pv)])
+    n = np.tile([0.0, 1.0, 0.0], (len(v), 1))
+    centre = [int(np.argmin(np.linalg.norm(pv, axis=1)))]
+    far, _ = V.trace_cpu(v, f, n, x, receivers=centre, progress=False)
+    near, _ = V.trace_cpu(v, f, n, x, receivers=centre, max_distance=0.5, progress=False)
+    vis_far = V.unpack_bits(far, len(x))[0]
+    vis_near = V.unpack_bits(near, len(x))[0]
+    # the ceiling (distance 1/y along the ray) counts only where it is nearer than max_distance
+    d = 1.0 / np.where(x[:, 1] > 0, x[:, 1], np.nan)
+    horizontal_escape = (np.abs(x[:, 0]) * d > 2) | (np.abs(x[:, 2]) * d > 2)
+    up = x[:, 1] > 0
+    assert np.array_equal(vis_near, up)                # 0.5 < 1 <= every hit distance
+    assert np.array_equal(vis_far, up & horizontal_escape)
+
+
+def test_zero_area_triangles_never_hit(t21):
+    x, w = t21
+    v, f = plane(size=2.0, n=2)
+    p = np.array([0.0, 0.5, 0.0])
+    degenerate = np.array([p - [1, 0, 0], p, p + [1, 0, 0], p, p, p])  # collinear, and a point
+    v2 = np.concatenate([v, degenerate])
+    f2 = np.concatenate([f, np.arange(6).reshape(2, 3) + len(v)])
+    n = np.tile([0.0, 1.0, 0.0], (len(v2), 1))
+    centre = [int(np.argmin(np.linalg.norm(v, axis=1)))]
+    a, _ = V.trace_cpu(v2, f2, n, x, receivers=centre, progress=False)
+    assert np.array_equal(V.unpack_bits(a, len(x))[0], x[:, 1] > 0)
+
+
+# -- watertightness -----------------------------------------------------------------------------
+
+def test_watertight_million_rays_from_inside():
+    rng = np.random.default_rng(3)
+    ico = trimesh.creation.icosphere(4)
+    R = random_rotation(rng)
+    v = (ico.vertices @ R.T).astype(np.float32).astype(np.float64)
+    f = ico.faces
+    c = np.zeros(3)
+    edges = ico.edges_unique
+    targets = [v, 0.5 * (v[edges[:, 0]] + v[edges[:, 1]]), rng.normal(size=(330000, 3))]
+    d = np.concatenate(targets)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    # six receivers at the centre facing the six axes: every direction lies in front of one
+    normals = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+    verts = np.concatenate([v, np.tile(c, (6, 1))])
+    nrm = np.concatenate([M.area_weighted_normals(v, f), normals])
+    recv = np.arange(len(v), len(v) + 6)
+    bits, s = V.trace_cpu(verts, f, nrm, d, receivers=recv, progress=False)
+    assert s["rays_traced"] >= 1_000_000
+    assert not bits.any(), f"{int(np.unpackbits(bits.view(np.uint8)).sum())} rays escaped"
+
+
+# -- scale and position ------------------------------------------------------------------------
+
+def test_power_of_two_scaling_is_exact_and_far_translation_is_bounded(shared, t21):
+    x, _ = t21
+    m = M.load_mesh(shared / "reference" / "spot.ply")
+    rng = np.random.default_rng(5)
+    idx = rng.choice(m.n_vertices, 400, replace=False)
+    v32 = m.vertices.astype(np.float32).astype(np.float64)
+    ref, s = V.trace_cpu(v32, m.faces, m.normals, x, receivers=idx, progress=False)
+    hemi = s["rays_traced"]
+    for k in (-13, 13):
+        b, _ = V.trace_cpu(v32 * 2.0 ** k, m.faces, m.normals, x, receivers=idx, progress=False)
+        assert np.array_equal(ref, b), f"scale 2^{k}"
+    size = np.ptp(m.vertices, axis=0).max()
+    for scale, shift in ((1e-4, 0.0), (1e4, 0.0), (1.0, 1e4 * size), (1e-4, 1e4 * size * 1e-4)):
+        b, _ = V.trace_cpu(m.vertices * scale + shift, m.faces, m.normals, x, receivers=idx, progress=False)
+        flips = int(np.unpackbits((ref ^ b).view(np.uint8)).sum())
+        # Geometry reaches float32 relative to the scene's centre, so a far translation costs
+        # no precision; what flips comes from rounding the shape itself to float32.
+        bound = 0.0005
+        assert flips <= bound * hemi, f"scale {scale} shift {shift}: {flips} of {hemi}"
+
+
+# -- accuracy against the independent Embree reference ------------------------------------------
+
+@pytest.mark.parametrize("name", ["spot", "stanford-bunny", "buddha-100k"])
+def test_ao_accuracy_against_embree_t125(shared, t21, name):
+    x, w = t21
+    m = M.load_mesh(shared / "reference" / f"{name}.ply")
+    ref = np.load(shared / "reference" / f"{name}.ao-t125.npz")
+    r = V.bake(m.vertices, m.faces, m.normals, x, w, backend="cpu", progress=False)
+    rmse = float(np.sqrt(np.mean((r.ao_normalized() - ref["ao_normalized"]) ** 2)))
+    assert rmse <= 0.012, rmse
+
+
+def test_same_rays_as_embree_t125_on_spot(shared):
+    from sdprt import designs
+
+    x, w = designs.load(125)
+    m = M.load_mesh(shared / "reference" / "spot.ply")
+    ref = np.load(shared / "reference" / "spot.ao-t125.npz")
+    r = V.bake(m.vertices, m.faces, m.normals, x, w, progress=False)
+    d = r.ao_normalized() - ref["ao_normalized"]
+    # same directions, two honest tracers: the AO differs only by the few bits the origin offset flips
+    assert np.sqrt(np.mean(d ** 2)) < 5e-4 and np.abs(d).max() < 0.01
+
+
+# -- bad input -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("make,msg", [
+    (lambda v, f: (np.where(np.arange(v.size).reshape(v.shape) == 4, np.nan, v), f), "non-finite"),
+    (lambda v, f: (np.where(np.arange(v.size).reshape(v.shape) == 4, np.inf, v), f), "non-finite"),
+    (lambda v, f: (v, np.where(np.arange(f.size).reshape(f.shape) == 2, len(v) + 3, f)), "refers to vertex"),
+    (lambda v, f: (v, np.where(np.arange(f.size).reshape(f.shape) == 2, -1, f)), "negative"),
+    (lambda v, f: (v[:0], f[:0]), "no vertices"),
+    (lambda v, f: (v, f[:0]), "no faces"),
+    (lambda v, f: (v, f[:, :2]), "triangles"),
+    (lambda v, f: (v[:, :2], f), "shape (V, 3)"),
+])
+def test_bad_geometry_is_refused(make, msg, t21):
+    x, w = t21
+    m = trimesh.creation.icosphere(1)
+    v, f = make(np.array(m.vertices), np.array(m.faces))
+    with pytest.raises(ValueError, match=msg.replace("(", r"\(").replace(")", r"\)")):
+        V.bake(v, f, None, x, w)
+
+
+def test_core_boundary_validates_without_python_front_end():
+    from sdprt import _core
+
+    v = np.zeros((3, 3), np.float32)
+    with pytest.raises(ValueError, match="out of range"):
+        _core.Grid(v, np.array([[0, 1, 5]], np.int32))
+    v[1, 1] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        _core.Grid(v, np.array([[0, 1, 2]], np.int32))
+
+
+def test_bad_points_are_refused(tmp_path):
+    m = trimesh.creation.icosphere(1)
+    with pytest.raises(ValueError, match="unit vector"):
+        V.bake(m.vertices, m.faces, None, np.array([[1.0, 1.0, 0.0]]))
+    with pytest.raises(ValueError, match="empty"):
+        V.bake(m.vertices, m.faces, None, np.zeros((0, 3)))
+    with pytest.raises(ValueError, match="unknown backend"):
+        V.bake(m.vertices, m.faces, None, np.array([[1.0, 0, 0]]), backend="optix")
+
+
+def test_unreadable_mesh_files(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        M.load_mesh(tmp_path / "missing.obj")
+    bad = tmp_path / "bad.ply"
+    bad.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n1\n")
+    with pytest.raises(ValueError, match="bad.ply"):
+        M.load_mesh(bad)
+
+
+# -- the command ---------------------------------------------------------------------------------
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "sdprt", *args], capture_output=True, text=True)
+
+
+def test_bake_command_writes_npz_and_json(tmp_path, t21):
+    m = trimesh.creation.icosphere(2)
+    path = tmp_path / "ball.ply"
+    m.export(path)
+    out = tmp_path / "ball.npz"
+    p = run_cli("bake", str(path), "--t", "9", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    info = json.loads(p.stdout.strip().splitlines()[-1])
+    for k in ("vertices", "faces", "directions", "backend", "rays_traced", "rays_skipped_hemisphere",
+              "seconds_build", "seconds_trace", "seconds_total", "mrays_per_s"):
+        assert k in info
+    z = np.load(out)
+    assert z["bits"].shape == (len(m.vertices), 2) and z["directions"].shape == (50, 3)
+    assert z["ao"].dtype == np.float32 and np.allclose(z["ao_normalized"], 1.0)  # convex
+    assert info["rays_traced"] + info["rays_skipped_hemisphere"] == len(m.vertices) * 50
+
+
+def test_bake_command_points_file_and_refusals(tmp_path):
+    m = trimesh.creation.icosphere(1)
+    path = tmp_path / "ball.obj"
+    m.export(path)
+    pts = tmp_path / "p.txt"
+    pts.write_text("1 0 0\n0 1 0\n0 0 1\n")
+    p = run_cli("bake", str(path), "--points", str(pts), "--out", str(tmp_path / "o.npz"))
+    assert p.returncode == 0, p.stderr
+    pts.write_text("1 0 0\n0 2 0\n")
+    p = run_cli("bake", str(path), "--points", str(pts), "--out", str(tmp_path / "o2.npz"))
+    assert p.returncode != 0 and "unit" in p.stderr and not (tmp_path / "o2.npz").exists()
+    p = run_cli("bake", str(tmp_path / "nope.obj"))
+    assert p.returncode != 0 and "not found" in p.stderr
+
+
+def test_cuda_backend_refused_clearly_without_device(tmp_path):
+    import sdprt
+
+    info = sdprt.backends()["cuda"]
+    if info["available"]:
+        pytest.skip("a CUDA device is present")
+    m = trimesh.creation.icosphere(1)
+    path = tmp_path / "ball.obj"
+    m.export(path)
+    p = run_cli("bake", str(path), "--backend", "cuda", "--out", str(tmp_path / "c.npz"))
+    assert p.returncode == 1
+    assert "cuda" in p.stderr and "cannot run" in p.stderr and "Traceback" not in p.stderr
