@@ -31,7 +31,7 @@ DEFAULT_DURATION = 4.0
 def resolve(path_or_name) -> Path:
     """A path to a scene file, or the name of a shipped scene ("default" -> scenes/default.toml)."""
     p = Path(path_or_name)
-    if p.suffix.lower() == ".toml" or p.exists() or len(p.parts) > 1:
+    if p.suffix.lower() == ".toml" or p.is_file() or len(p.parts) > 1:
         if not p.exists():
             raise FileNotFoundError(f"scene file not found: {p}")
         if p.is_dir():
