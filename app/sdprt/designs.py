@@ -232,9 +232,14 @@ def residuals(points, t_max: int, weights=None) -> np.ndarray:
     w = _check_weights(weights, n)
     if t_max == 0:
         return np.zeros(1)
+    norms = np.linalg.norm(pts, axis=1)
+    off = np.abs(norms - 1.0) > UNIT_TOL
+    if np.any(off):
+        k = int(np.argmax(off))
+        raise ValueError(f"points must be unit vectors: point {k} has norm {norms[k]:.9g}")
     # Renormalize so that x.x = 1 to rounding: the diagonal P_l(1) = 1 is then right, and inner
     # products cannot leave [-1, 1] by more than rounding.
-    pts = pts / np.linalg.norm(pts, axis=1)[:, None]
+    pts = pts / norms[:, None]
 
     parts = []
     for i in range(0, n, _BLOCK):
