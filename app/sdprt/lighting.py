@@ -426,10 +426,11 @@ class NodeSampler:
 
     RINGS = ((0.0, 1), (0.6, 6), (1.2, 10), (1.8, 14), (2.4, 18), (3.0, 22))
 
-    def __init__(self, points: np.ndarray, width: float = PREFILTER_WIDTH):
+    def __init__(self, points: np.ndarray, width: float = PREFILTER_WIDTH, sigma: float | None = None):
         self.points = np.asarray(points, dtype=np.float64)
         n = len(self.points)
-        self.sigma = width * math.sqrt(4 * math.pi / n)
+        # `sigma` overrides the width that N sets: evaluating the same prefiltered L elsewhere
+        self.sigma = sigma if sigma is not None else width * math.sqrt(4 * math.pi / n)
         self.kappa = 1.0 / self.sigma ** 2
         t, b = _tangent_frames(self.points)
         offs, wts = [], []
