@@ -7,6 +7,7 @@ layout(triangles) in;
 layout(triangle_strip, max_vertices = 18) out;
 
 in vec3 v_q[];
+in float v_h[];
 flat in int v_instance[];
 out vec3 g_q;
 
@@ -14,6 +15,9 @@ uniform float u_near;
 uniform float u_far;  // fragments farther than this never occlude (see the fragment shader)
 
 void main() {
+  // Rays are looked up only where n.x > 0, and they stay in the open half-space above the tangent
+  // plane through the origin: a triangle wholly on or below it can occlude none of them.
+  if (v_h[0] <= 0.0 && v_h[1] <= 0.0 && v_h[2] <= 0.0) return;
   for (int f = 0; f < 6; ++f) {
     int a = f / 2;
     float s = (f % 2 == 0) ? 1.0 : -1.0;

@@ -4,10 +4,13 @@
 // already centred on the model, so the six face projections need no matrices.
 in vec3 in_pos;
 in vec3 in_origin;  // per instance
+in vec3 in_normal;  // per instance
 out vec3 v_q;
+out float v_h;  // height above the receiver's tangent plane
 flat out int v_instance;
 
 void main() {
   v_q = in_pos - in_origin;
+  v_h = dot(in_normal, v_q);
   v_instance = gl_InstanceID;
 }

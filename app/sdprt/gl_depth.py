@@ -28,8 +28,8 @@ from .resources import resource_path
 
 DEFAULT_RESOLUTION = 128
 MIN_RESOLUTION, MAX_RESOLUTION = 8, 2048
-OFFSET_REL = 1e-4
-NEAR_REL = 1e-4
+OFFSET_REL = 1e-5
+NEAR_REL = 1e-6
 # The atlas of a batch is kept under this many bytes (R32F, 6 layers per receiver).
 ATLAS_BYTES = 256 << 20
 
@@ -95,12 +95,13 @@ def batch_size(ctx, resolution: int) -> int:
 
 
 def bake_depth(vertices, faces, normals, points, max_distance=math.inf, resolution=None, progress=None,
-               ctx=None, batch=None):
+               ctx=None, batch=None, receivers=None):
     """Visibility bits by depth cube maps. Returns (bits (V, ceil(N/32)) uint32, stats).
 
     Inputs are expected to be validated (sdprt.visibility.bake does that). `ctx`: an existing
     moderngl context with GL 4.3 (one is created and released otherwise); `batch`: receivers per
-    draw call (default: as many as the layer limit and ATLAS_BYTES allow)."""
+    draw call (default: as many as the layer limit and ATLAS_BYTES allow); `receivers`: indices of
+    the vertices to bake (default all), the rows of the returned bits in that order."""
     import moderngl
 
     t_start = time.perf_counter()
@@ -109,7 +110,11 @@ def bake_depth(vertices, faces, normals, points, max_distance=math.inf, resoluti
     f32 = np.ascontiguousarray(faces, dtype=np.int32)
     n64 = np.asarray(normals, dtype=np.float64)
     x64 = np.asarray(points, dtype=np.float64)
-    n_vert, n_nodes = len(v64), len(x64)
+    n_nodes = len(x64)
+    recv = np.arange(len(v64)) if receivers is None else np.asarray(receivers, dtype=np.int64).reshape(-1)
+    if len(recv) and (recv.min() < 0 or recv.max() >= len(v64)):
+        raise ValueError(f"receivers must be vertex indices in [0, {len(v64)}), got one out of range")
+    n_vert = len(recv)
     words = (n_nodes + 31) // 32
     bits = np.zeros((n_vert, words), dtype=np.uint32)
 
@@ -121,7 +126,9 @@ def bake_depth(vertices, faces, normals, points, max_distance=math.inf, resoluti
     # the distance is unbounded.
     bounded = math.isfinite(max_distance) and max_distance < 2.0 * diag
     far = float(max_distance) if bounded else 2.0 * diag
-    origins = ((v64 - centre) + offset * n64).astype(np.float32)
+    n64 = n64[recv]
+    origins = ((v64[recv] - centre) + offset * n64).astype(np.float32)
+    per_instance = np.concatenate([origins, n64.astype(np.float32)], axis=1)
     positions = (v64 - centre).astype(np.float32)
 
     own_ctx = ctx is None
@@ -149,8 +156,8 @@ def bake_depth(vertices, faces, normals, points, max_distance=math.inf, resoluti
         lookup = keep(ctx.compute_shader(_shader("gl_depth_lookup.glsl")))
         vbo = keep(ctx.buffer(positions.tobytes()))
         ibo = keep(ctx.buffer(f32.tobytes()))
-        inst = keep(ctx.buffer(reserve=12 * b_max))
-        vao = keep(ctx.vertex_array(prog, [(vbo, "3f", "in_pos"), (inst, "3f/i", "in_origin")], ibo))
+        inst = keep(ctx.buffer(reserve=24 * b_max))
+        vao = keep(ctx.vertex_array(prog, [(vbo, "3f", "in_pos"), (inst, "3f 3f/i", "in_origin", "in_normal")], ibo))
         atlas = keep(ctx.texture_array((res, res, 6 * b_max), 1, dtype="f4"))
         atlas.filter = (moderngl.NEAREST, moderngl.NEAREST)
         fbo = keep(ctx.framebuffer(color_attachments=[atlas]))
@@ -172,7 +179,7 @@ def bake_depth(vertices, faces, normals, points, max_distance=math.inf, resoluti
                 stats["rays_skipped_hemisphere"] += nb * n_nodes - n_front
 
                 t0 = time.perf_counter()
-                inst.write(origins[r0:r1].tobytes())
+                inst.write(per_instance[r0:r1].tobytes())
                 fbo.use()
                 fbo.viewport = (0, 0, res, res)
                 fbo.clear(red=2.0)
