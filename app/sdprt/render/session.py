@@ -157,10 +157,11 @@ class RenderSession:
 
     @property
     def mrays_per_second(self) -> float | None:
-        rays = self.bake_stats.get("rays_traced") or self.bake_stats.get("rays")
-        if self.bake_from_cache or not rays or self.bake_seconds <= 0:
+        rays = self.bake_stats.get("rays_traced")
+        secs = self.bake_stats.get("seconds_trace", 0.0) + self.bake_stats.get("seconds_build", 0.0)
+        if self.bake_from_cache or not rays or secs <= 0:
             return None
-        return rays / self.bake_seconds / 1e6
+        return rays / secs / 1e6
 
     # --- views -----------------------------------------------------------------------------
 

@@ -1,0 +1,392 @@
+"""`sdprt view [INPUT]`: an interactive window (GLFW + Dear ImGui through imgui-bundle's C++
+backends, so no PyOpenGL) around the same Renderer that `sdprt render` uses headless.
+
+Mouse: left drag orbits, right or middle drag pans, wheel zooms, shift + left drag turns the light.
+Keys: space starts/stops the light's rotation, F frames the model, S saves a screenshot, H hides
+the panel, Esc quits. Baking runs on a worker thread (the core releases the GIL), so the window
+keeps drawing while it works."""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import queue
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .cli import UserError
+
+NO_DISPLAY = ("no display to open a window on (DISPLAY / WAYLAND_DISPLAY unset or unusable); "
+              "use `sdprt render INPUT --out PICTURE.png` for pictures or `sdprt record` for videos, "
+              "or run the viewer under xvfb-run")
+T_CHOICES = (3, 5, 7, 9, 11, 15, 21, 31, 41, 51)
+
+
+def add_parser(sub):
+    p = sub.add_parser("view", help="open the interactive viewer (default scene when no INPUT)",
+                       description="Interactive viewer: AO and SDPRT shading under a rotating environment. "
+                                   "Left drag orbits, right/middle drag pans, wheel zooms, shift+drag turns the "
+                                   "light; space toggles the light's rotation, F frames, S screenshot, H hides "
+                                   "the panel, Esc quits.")
+    p.add_argument("input", nargs="?", default=None, help="mesh file or scene (file or shipped name); "
+                                                          "default: the built-in default scene")
+    p.add_argument("--mode", default="diffuse", help="shading mode: ao, diffuse, glossy, visibility, normals, ao-only")
+    p.add_argument("--env", default=None, help="sky, sky:ELEV,AZ, constant, constant:R,G,B or an .hdr/.exr map")
+    p.add_argument("--t", type=int, default=21, help="spherical design strength t (default 21)")
+    p.add_argument("--backend", default="cpu", help="visibility backend (default cpu)")
+    p.add_argument("--max-distance", type=float, default=math.inf, help="AO ray length (default unbounded)")
+    p.add_argument("--size", default="1280x720", help="window size WxH in screen coordinates")
+    p.add_argument("--rotation-speed", type=float, default=20.0, help="light rotation speed, degrees per second")
+    p.add_argument("--frames", type=int, default=None, help="render this many frames (after the bake) and exit")
+    p.add_argument("--screenshot", default=None, help="with --frames: save the last frame, with its UI, as PNG")
+    p.add_argument("--no-cache", action="store_true", help="do not read or write the bake cache")
+    return p
+
+
+def run(args) -> int:
+    from .render.cli import parse_size
+    from .render.renderer import MODES
+
+    if args.mode not in MODES:
+        raise UserError(f"--mode {args.mode!r}: expected one of {', '.join(MODES)}")
+    if args.screenshot and args.frames is None:
+        raise UserError("--screenshot needs --frames N")
+    if args.frames is not None and args.frames < 1:
+        raise UserError("--frames must be at least 1")
+    size = parse_size(args.size)
+    v = Viewer(args.input, size=size, mode=args.mode, env=args.env, t=args.t, backend=args.backend,
+               max_distance=args.max_distance, rotation_speed=args.rotation_speed, use_cache=not args.no_cache)
+    try:
+        v.loop(frames=args.frames, screenshot=args.screenshot)
+    finally:
+        v.close()
+    return 0
+
+
+def _open_window(size, title):
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise UserError(NO_DISPLAY)
+    import glfw
+
+    if not glfw.init():
+        raise UserError(NO_DISPLAY)
+    glfw.window_hint(glfw.CONTEXT_VERSION_MAJOR, 4)
+    glfw.window_hint(glfw.CONTEXT_VERSION_MINOR, 3)
+    glfw.window_hint(glfw.OPENGL_PROFILE, glfw.OPENGL_CORE_PROFILE)
+    glfw.window_hint(glfw.OPENGL_FORWARD_COMPAT, True)
+    glfw.window_hint(glfw.SCALE_TO_MONITOR, True)  # high-DPI: logical size, framebuffer in pixels
+    win = glfw.create_window(size[0], size[1], title, None, None)
+    if not win:
+        glfw.terminate()
+        raise UserError("cannot open an OpenGL 4.3 window here; " + NO_DISPLAY.split("; ", 1)[1])
+    glfw.make_context_current(win)
+    glfw.swap_interval(1)
+    return win
+
+
+class Viewer:
+    def __init__(self, spec=None, size=(1280, 720), mode="diffuse", env=None, t=21, backend="cpu",
+                 max_distance=math.inf, rotation_speed=20.0, use_cache=True):
+        import glfw
+
+        from .render.engine import WindowTarget, window_context
+        from .render.session import RenderSession
+
+        self.glfw = glfw
+        self._imgui = None
+        self.win = _open_window(size, "sdprt")
+        self.ctx = window_context()
+        self.session = RenderSession(self.ctx, spec, t=t, backend=backend, max_distance=max_distance, env=env,
+                                     use_cache=use_cache)
+        self.renderer = self.session.renderer
+        self.renderer.mode = mode
+        if hasattr(self.session, "shininess"):
+            self.renderer.shininess = self.session.shininess
+        self.target = WindowTarget(self.ctx, glfw.get_framebuffer_size(self.win))
+        self.camera = self.session.default_camera(self.aspect)
+        self.env_spec = env or "sky"
+        self.rotating = True
+        self.rotation_speed = float(rotation_speed)
+        self.show_ui = True
+        self.quit = False
+        self.screenshot_requests: list[str] = []
+        self.saved: list[str] = []
+        self._drag = None  # (button, x, y, shift)
+        self._last = time.perf_counter()
+        self.frame_ms = 0.0
+        self.fps = 0.0
+        self._bake_q: queue.Queue = queue.Queue()
+        self._bake_thread = None
+        self.bake_started = 0.0
+        self.bake_error = None
+        self.baking = False
+        self._rate_mrays = 3.0
+        self._install_input()
+        self._init_imgui()
+        self.start_bake()
+
+    # --- input -----------------------------------------------------------------------------
+
+    @property
+    def aspect(self) -> float:
+        w, h = self.glfw.get_framebuffer_size(self.win)
+        return w / max(h, 1)
+
+    def _install_input(self):
+        g = self.glfw
+        # installed before imgui's backend, which chains to them
+        g.set_key_callback(self.win, self.on_key)
+        g.set_mouse_button_callback(self.win, self.on_mouse_button)
+        g.set_cursor_pos_callback(self.win, self.on_cursor)
+        g.set_scroll_callback(self.win, self.on_scroll)
+        g.set_framebuffer_size_callback(self.win, lambda w, width, height: self.target.resize((width, height)))
+
+    def _ui_wants(self, what: str) -> bool:
+        if not self.show_ui or self._imgui is None:
+            return False
+        io = self._imgui.get_io()
+        return bool(io.want_capture_mouse if what == "mouse" else io.want_capture_keyboard)
+
+    def on_key(self, win, key, scancode, action, mods):
+        g = self.glfw
+        if action != g.PRESS or self._ui_wants("keyboard"):
+            return
+        if key == g.KEY_ESCAPE:
+            self.quit = True
+        elif key == g.KEY_SPACE:
+            self.rotating = not self.rotating
+        elif key == g.KEY_H:
+            self.show_ui = not self.show_ui
+        elif key == g.KEY_F:
+            self.frame_model()
+        elif key == g.KEY_S:
+            self.screenshot_requests.append(self._screenshot_name())
+
+    def on_mouse_button(self, win, button, action, mods):
+        g = self.glfw
+        if action == g.PRESS:
+            if self._ui_wants("mouse"):
+                return
+            x, y = g.get_cursor_pos(self.win)
+            self._drag = (button, x, y, bool(mods & g.MOD_SHIFT))
+        elif action == g.RELEASE:
+            self._drag = None
+
+    def on_cursor(self, win, x, y):
+        if self._drag is None:
+            return
+        g = self.glfw
+        button, x0, y0, shift = self._drag
+        _, h = g.get_window_size(self.win)  # cursor positions are in screen coordinates
+        dx, dy = (x - x0) / max(h, 1), (y - y0) / max(h, 1)
+        if button == g.MOUSE_BUTTON_LEFT and shift:
+            r = self.renderer
+            r.set_light_rotation(r.yaw + 180 * dx, float(np.clip(r.tilt + 180 * dy, -90, 90)))
+        elif button == g.MOUSE_BUTTON_LEFT:
+            self.camera.orbit(-180 * dx, 180 * dy)
+        else:
+            self.camera.pan(dx, dy)
+        self._drag = (button, x, y, shift)
+
+    def on_scroll(self, win, dx, dy):
+        if not self._ui_wants("mouse"):
+            self.camera.zoom(dy)
+
+    def frame_model(self):
+        st = self.session.stage
+        cam = self.session.default_camera(self.aspect)
+        self.camera.target, self.camera.distance = cam.target, cam.distance
+        self.camera.scene_radius = cam.scene_radius
+        del st
+
+    def _screenshot_name(self) -> str:
+        return time.strftime("sdprt-%Y%m%d-%H%M%S.png")
+
+    # --- baking ----------------------------------------------------------------------------
+
+    def start_bake(self):
+        if self.baking:
+            return
+        self.baking = True
+        self.bake_error = None
+        self.bake_started = time.perf_counter()
+        s = self.session
+
+        def work():
+            try:
+                self._bake_q.put(("ok", s.compute_bake(progress=False)))
+            except Exception as e:  # shown in the panel; the window stays usable
+                self._bake_q.put(("error", e))
+
+        self._bake_thread = threading.Thread(target=work, name="sdprt-bake", daemon=True)
+        self._bake_thread.start()
+
+    def _poll_bake(self):
+        try:
+            kind, val = self._bake_q.get_nowait()
+        except queue.Empty:
+            return
+        self.baking = False
+        if kind == "error":
+            self.bake_error = f"{type(val).__name__}: {val}"
+            return
+        self.session.apply_bake(val)
+        rate = self.session.mrays_per_second
+        if rate:
+            self._rate_mrays = rate
+
+    def bake_progress(self) -> float:
+        """Estimated from the rays to trace and the last measured rate (the core reports no
+        progress across the thread boundary); capped below 1 until the bake is done."""
+        if not self.baking:
+            return 1.0
+        expected = self.session.expected_rays() / (self._rate_mrays * 1e6)
+        return min(0.99, (time.perf_counter() - self.bake_started) / max(expected, 1e-3))
+
+    def set_points_t(self, t: int):
+        from . import designs
+
+        if self.baking or t == self.session.t:
+            return
+        self.session.t = t
+        self.session.points, self.session.weights = designs.load(t)
+        self.start_bake()
+
+    # --- imgui -----------------------------------------------------------------------------
+
+    def _init_imgui(self):
+        from imgui_bundle import imgui
+
+        self._imgui = imgui
+        imgui.create_context()
+        imgui.get_io().set_ini_filename("")
+        addr = ctypes.cast(self.win, ctypes.c_void_p).value
+        imgui.backends.glfw_init_for_opengl(addr, True)
+        imgui.backends.opengl3_init("#version 430")
+
+    def _panel(self):
+        imgui = self._imgui
+        from .render.renderer import MODES
+
+        s, r = self.session, self.renderer
+        st = s.stage
+        imgui.set_next_window_pos(imgui.ImVec2(10, 10), imgui.Cond_.once)
+        imgui.set_next_window_size(imgui.ImVec2(380, 0), imgui.Cond_.once)
+        imgui.begin("sdprt")
+        imgui.text(f"{st.name}: {st.n_model_vertices} V, {st.n_model_faces} F")
+        imgui.text(f"baked: {st.n_vertices} V, {st.n_faces} F (with the ground)")
+        imgui.text(f"points: design t = {s.t}, N = {len(s.points)}")
+        i = T_CHOICES.index(s.t) if s.t in T_CHOICES else 0
+        changed, i = imgui.combo("order t", i, [str(t) for t in T_CHOICES])
+        if changed:
+            self.set_points_t(T_CHOICES[i])
+        imgui.text(f"backend: {s.backend}")
+        mi = MODES.index(r.mode)
+        changed, mi = imgui.combo("mode", mi, list(MODES))
+        if changed:
+            r.mode = MODES[mi]
+        if r.mode == "visibility":
+            _, r.debug_node = imgui.slider_int("node", r.debug_node, 0, len(s.points) - 1)
+        if r.mode == "glossy":
+            _, r.shininess = imgui.slider_float("exponent s", r.shininess, 1.0, 128.0)
+        imgui.separator()
+        imgui.text(f"environment: {s.environment.name} ({self.env_spec})")
+        _, self.rotating = imgui.checkbox("rotate light (space)", self.rotating)
+        _, self.rotation_speed = imgui.slider_float("speed deg/s", self.rotation_speed, -90.0, 90.0)
+        yaw, tilt = r.yaw, r.tilt
+        c1, yaw = imgui.slider_float("yaw", yaw, 0.0, 360.0)
+        c2, tilt = imgui.slider_float("tilt", tilt, -90.0, 90.0)
+        if c1 or c2:
+            r.set_light_rotation(yaw, tilt)
+        _, r.exposure = imgui.slider_float("exposure", r.exposure, 0.05, 8.0, flags=imgui.SliderFlags_.logarithmic)
+        md = s.max_distance if math.isfinite(s.max_distance) else 0.0
+        changed, md = imgui.slider_float("AO max distance", md, 0.0, 4 * st.radius, "%.3f (0 = inf)")
+        if changed:
+            self._pending_md = md
+        if imgui.button("rebake") and not self.baking:
+            md = getattr(self, "_pending_md", md)
+            s.max_distance = md if md > 0 else math.inf
+            self.start_bake()
+        imgui.separator()
+        imgui.text(f"{self.fps:6.1f} fps   {self.frame_ms:6.2f} ms/frame")
+        imgui.text(f"radiance updates: {r.radiance_updates}")
+        if self.baking:
+            imgui.progress_bar(self.bake_progress(), imgui.ImVec2(-1, 0), "baking (estimated)")
+        elif self.bake_error:
+            imgui.text_colored(imgui.ImVec4(1, 0.4, 0.3, 1), f"bake failed: {self.bake_error}")
+        else:
+            rate = s.mrays_per_second
+            how = "from cache" if s.bake_from_cache else (f"{rate:.1f} Mrays/s" if rate else "")
+            imgui.text(f"last bake: {1000 * s.bake_seconds:.0f} ms {how}")
+        imgui.text_disabled("drag: orbit  right: pan  wheel: zoom  shift-drag: light")
+        imgui.text_disabled("space: rotate  F: frame  S: shot  H: hide  Esc: quit")
+        imgui.end()
+
+    # --- loop ------------------------------------------------------------------------------
+
+    def draw(self, dt: float):
+        g = self.glfw
+        self._poll_bake()
+        if self.rotating and dt > 0 and not self.baking:  # turn the light once it can be seen
+            self.renderer.set_light_rotation(self.renderer.yaw + self.rotation_speed * dt)
+        self.target.resize(g.get_framebuffer_size(self.win))
+        if min(self.target.size) < 1:
+            return  # minimized
+        self.target.fbo = self.ctx.detect_framebuffer()
+        self.renderer.render(self.camera, self.target)
+        if self.show_ui:
+            imgui = self._imgui
+            imgui.backends.opengl3_new_frame()
+            imgui.backends.glfw_new_frame()
+            imgui.new_frame()
+            self._panel()
+            imgui.render()
+            imgui.backends.opengl3_render_draw_data(imgui.get_draw_data())
+        for path in self.screenshot_requests:
+            self.save_screenshot(path)
+        self.screenshot_requests.clear()
+
+    def save_screenshot(self, path):
+        from PIL import Image
+
+        self.ctx.finish()
+        Image.fromarray(self.target.read()).save(path)
+        self.saved.append(str(path))
+
+    def loop(self, frames: int | None = None, screenshot: str | None = None):
+        g = self.glfw
+        counted = 0
+        while not (self.quit or g.window_should_close(self.win)):
+            g.poll_events()
+            now = time.perf_counter()
+            dt, self._last = now - self._last, now
+            last = frames is not None and not self.baking and counted + 1 >= frames
+            if last and screenshot:
+                self.screenshot_requests.append(screenshot)
+            self.draw(dt)
+            g.swap_buffers(self.win)
+            spent = time.perf_counter() - now
+            self.frame_ms = 0.9 * self.frame_ms + 100 * spent if self.frame_ms else 1000 * spent
+            self.fps = 0.9 * self.fps + 0.1 / max(dt, 1e-6) if self.fps else 1 / max(dt, 1e-6)
+            if frames is not None and not self.baking:
+                counted += 1
+                if counted >= frames:
+                    break
+
+    def close(self):
+        g = self.glfw
+        if self._bake_thread is not None and self._bake_thread.is_alive():
+            self._bake_thread.join(timeout=60)
+        if self._imgui is not None:
+            self._imgui.backends.opengl3_shutdown()
+            self._imgui.backends.glfw_shutdown()
+            self._imgui.destroy_context()
+            self._imgui = None
+        if self.win is not None:
+            g.destroy_window(self.win)
+            self.win = None
+        g.terminate()
