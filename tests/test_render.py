@@ -21,8 +21,7 @@ def ctx():
         c = headless_context()
     except RuntimeError as e:
         pytest.skip(f"no headless OpenGL 4.3: {e}")
-    yield c
-    c.release()
+    return c  # released with the process: renderers made in the tests still hold its objects
 
 
 def sphere(subdiv=3, radius=1.0, center=(0, 0, 0)):
