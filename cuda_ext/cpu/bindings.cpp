@@ -44,6 +44,7 @@ nb::dict stats_dict(const TraceStats& s) {
   d["triangle_tests"] = s.tri_tests;
   d["cells_visited"] = s.cells_visited;
   d["words_changed"] = s.words_changed;
+  d["triangle_repeats_skipped"] = s.tri_repeats;
   return d;
 }
 

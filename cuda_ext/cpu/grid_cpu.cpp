@@ -36,7 +36,7 @@ constexpr double kMaxCellsPerAxis = 1 << 19;  // keys hold 2^21 per axis; keep r
 }  // namespace
 
 float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi) {
-  // Cells about 1.25 mean edge lengths wide (the fastest in a sweep over 0.6-5 edges on spot and
+  // Cells about 0.9 mean edge lengths wide (the fastest in a sweep over 0.3-5 edges on spot and
   // stanford-bunny) hold a handful of triangles each on a
   // surface mesh, and are never so many that an unbounded ray wades through thousands of them.
   double edge_sum = 0.0;
@@ -57,7 +57,7 @@ float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi) {
   }
   const double ex = (double)hi.x - lo.x, ey = (double)hi.y - lo.y, ez = (double)hi.z - lo.z;
   const double extent = std::max(ex, std::max(ey, ez));
-  double cell = n_edges ? 1.25 * edge_sum / (double)n_edges : 0.0;
+  double cell = n_edges ? 0.9 * edge_sum / (double)n_edges : 0.0;
   // never more than ~256 cells across the longest side, never fewer than ~4
   if (extent > 0) {
     cell = std::max(cell, extent / 256.0);
@@ -205,43 +205,126 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   }
   if (n_faces == 0)
     for (int a = 0; a < 3; ++a) lo_[a] = 0, hi_[a] = -1;
-  build_occupancy();
+  build_distance();
   clear_dirty();
   stats_.seconds = now() - t_start;
   stats_.entries = n_entries;
   stats_.cells = n_cells;
 }
 
-void HostGrid::build_occupancy() {
-  occupancy_.clear();
+void HostGrid::build_distance() {
+  dist_.clear();
   for (int a = 0; a < 3; ++a) odims_[a] = 0, olo_[a] = lo_[a];
   if (hi_[0] < lo_[0]) return;
   uint64_t total = 1;
   int dims[3];
   for (int a = 0; a < 3; ++a) {
-    // room for objects to move a little beyond the box without leaving the bitmap
-    const int margin = std::max(2, (hi_[a] - lo_[a] + 1) / 4);
+    // room for objects to move a little beyond the box without leaving the field
+    const int margin = kMaxSkip;
     olo_[a] = lo_[a] - margin;
     dims[a] = hi_[a] - lo_[a] + 1 + 2 * margin;
     total *= (uint64_t)dims[a];
   }
-  if (total > (1ull << 28)) return;  // 32 MiB at most; beyond it the table alone answers
+  if (total > (1ull << 27)) return;  // 128 MiB at most; beyond it the table alone answers
   for (int a = 0; a < 3; ++a) odims_[a] = dims[a];
-  occupancy_.assign((total + 31) / 32, 0u);
+  dist_.assign(total, (uint8_t)kMaxSkip);
   for (size_t s = 0; s < keys_.size(); ++s) {
     if (keys_[s] == kEmptyKey || count_[s] == 0) continue;
     int c[3];
     key_cell(keys_[s], c);
     set_occupied(c[0], c[1], c[2]);
   }
+  int flo[3], fhi[3];
+  for (int a = 0; a < 3; ++a) flo[a] = olo_[a], fhi[a] = olo_[a] + odims_[a] - 1;
+  refresh_distance(flo, fhi, 0);
 }
 
-void HostGrid::set_occupied(int x, int y, int z) {
-  if (occupancy_.empty()) return;
+bool HostGrid::set_occupied(int x, int y, int z) {
+  if (dist_.empty()) return false;
   const int ox = x - olo_[0], oy = y - olo_[1], oz = z - olo_[2];
-  if (ox < 0 || oy < 0 || oz < 0 || ox >= odims_[0] || oy >= odims_[1] || oz >= odims_[2]) return;
-  const uint64_t i = ((uint64_t)oz * odims_[1] + oy) * odims_[0] + ox;
-  occupancy_[i >> 5] |= 1u << (i & 31);
+  if (ox < 0 || oy < 0 || oz < 0 || ox >= odims_[0] || oy >= odims_[1] || oz >= odims_[2]) return false;
+  uint8_t& d = dist_[((size_t)oz * odims_[1] + oy) * odims_[0] + ox];
+  const bool was_empty = d != 0;
+  d = 0;
+  return was_empty;
+}
+
+// Chessboard distance transform, separable: along x the distance to the nearest occupied cell of
+// the row, then along y and z the minimum over k of max(|k|, previous). Cells outside the field
+// count as occupied, so that the field never claims more empty space than there is.
+void HostGrid::refresh_distance(const int* lo, const int* hi, int threads) {
+  if (dist_.empty()) return;
+  const int K = kMaxSkip;
+  int r0[3], r1[3], s0[3], s1[3], rd[3], sd[3];
+  for (int a = 0; a < 3; ++a) {
+    r0[a] = std::max(lo[a] - olo_[a], 0);
+    r1[a] = std::min(hi[a] - olo_[a], odims_[a] - 1);
+    if (r0[a] > r1[a]) return;
+    s0[a] = std::max(r0[a] - K, 0);
+    s1[a] = std::min(r1[a] + K, odims_[a] - 1);
+    rd[a] = r1[a] - r0[a] + 1;
+    sd[a] = s1[a] - s0[a] + 1;
+  }
+  const int nx = odims_[0], ny = odims_[1], nz = odims_[2];
+  auto occ = [&](int x, int y, int z) {
+    if (x < 0 || y < 0 || z < 0 || x >= nx || y >= ny || z >= nz) return true;
+    return dist_[((size_t)z * ny + y) * nx + x] == 0;
+  };
+  const int nt = threads > 0 ? threads : omp_get_max_threads();
+  // pass x: rows of S (y, z), cells of R along x
+  std::vector<uint8_t> d1((size_t)rd[0] * sd[1] * sd[2]);
+#pragma omp parallel for num_threads(nt) schedule(static) collapse(2)
+  for (int z = 0; z < sd[2]; ++z)
+    for (int y = 0; y < sd[1]; ++y) {
+        // two sweeps along the row: distance to the nearest occupied cell on either side
+        const int Y = s0[1] + y, Z = s0[2] + z;
+        uint8_t* out = &d1[((size_t)z * sd[1] + y) * rd[0]];
+        const int x0 = std::max(r0[0] - K, 0) - 1, x1 = std::min(r1[0] + K, nx - 1) + 1;
+        int last = -1000000;
+        for (int X = x0; X <= x1; ++X) {
+          if (occ(X, Y, Z)) last = X;
+          if (X >= r0[0] && X <= r1[0]) out[X - r0[0]] = (uint8_t)std::min(K, X - last);
+        }
+        last = 1000000;
+        for (int X = x1; X >= x0; --X) {
+          if (occ(X, Y, Z)) last = X;
+          if (X >= r0[0] && X <= r1[0]) out[X - r0[0]] = (uint8_t)std::min((int)out[X - r0[0]], std::min(K, last - X));
+        }
+      }
+  // pass y
+  std::vector<uint8_t> d2((size_t)rd[0] * rd[1] * sd[2]);
+#pragma omp parallel for num_threads(nt) schedule(static) collapse(2)
+  for (int z = 0; z < sd[2]; ++z)
+    for (int y = 0; y < rd[1]; ++y)
+      for (int x = 0; x < rd[0]; ++x) {
+        const int Y = r0[1] + y;
+        auto at = [&](int yy) -> int {  // yy in field coordinates
+          if (yy < 0 || yy >= ny) return 0;
+          return d1[((size_t)z * sd[1] + (yy - s0[1])) * rd[0] + x];
+        };
+        int best = at(Y);
+        for (int k = 1; k < best; ++k) best = std::min(best, std::max(k, std::min(at(Y - k), at(Y + k))));
+        d2[((size_t)z * rd[1] + y) * rd[0] + x] = (uint8_t)best;
+      }
+  // pass z, into the field
+  std::vector<uint8_t> d3((size_t)rd[0] * rd[1] * rd[2]);
+#pragma omp parallel for num_threads(nt) schedule(static) collapse(2)
+  for (int z = 0; z < rd[2]; ++z)
+    for (int y = 0; y < rd[1]; ++y)
+      for (int x = 0; x < rd[0]; ++x) {
+        const int Z = r0[2] + z;
+        auto at = [&](int zz) -> int {
+          if (zz < 0 || zz >= nz) return 0;
+          return d2[((size_t)(zz - s0[2]) * rd[1] + y) * rd[0] + x];
+        };
+        int best = at(Z);
+        for (int k = 1; k < best; ++k) best = std::min(best, std::max(k, std::min(at(Z - k), at(Z + k))));
+        d3[((size_t)z * rd[1] + y) * rd[0] + x] = (uint8_t)best;
+      }
+  for (int z = 0; z < rd[2]; ++z)
+    for (int y = 0; y < rd[1]; ++y)
+      std::memcpy(&dist_[((size_t)(r0[2] + z) * ny + (r0[1] + y)) * nx + r0[0]],
+                  &d3[((size_t)z * rd[1] + y) * rd[0]], rd[0]);
 }
 
 GridView HostGrid::view() const {
@@ -257,7 +340,7 @@ GridView HostGrid::view() const {
   g.tri_index = pool_.data();
   g.tri = tri_.data();
   g.tri_object = has_objects_ ? tri_object_.data() : nullptr;
-  g.occupancy = occupancy_.empty() ? nullptr : occupancy_.data();
+  g.dist = dist_.empty() ? nullptr : dist_.data();
   for (int a = 0; a < 3; ++a) g.odims[a] = odims_[a], g.olo[a] = olo_[a];
   return g;
 }
@@ -268,7 +351,7 @@ GridView HostGrid::dirty_view() const {
   g.keys = dirty_table_.data();
   g.mask = dirty_mask_;
   g.start = g.count = g.tri_index = nullptr;
-  g.occupancy = nullptr;
+  g.dist = nullptr;
   return g;
 }
 
@@ -464,11 +547,23 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     for (int a = 0; a < 6; ++a) o[a] = r[a];
     for (int a = 0; a < 3; ++a) lo_[a] = std::min(lo_[a], r[a]), hi_[a] = std::max(hi_[a], r[a + 3]);
   }
-  for (size_t c = 0; c < nd; ++c) {
-    if (count_[slot[c]] == 0) continue;
-    int xyz[3];
-    key_cell(dirty_keys_[c], xyz);
-    set_occupied(xyz[0], xyz[1], xyz[2]);
+  // cells that became occupied: zero in the field, and the distances around them shrink
+  {
+    int nlo[3] = {INT32_MAX, INT32_MAX, INT32_MAX}, nhi[3] = {INT32_MIN, INT32_MIN, INT32_MIN};
+    bool any = false;
+    for (size_t c = 0; c < nd; ++c) {
+      if (count_[slot[c]] == 0) continue;
+      int xyz[3];
+      key_cell(dirty_keys_[c], xyz);
+      if (set_occupied(xyz[0], xyz[1], xyz[2])) {
+        any = true;
+        for (int a = 0; a < 3; ++a) nlo[a] = std::min(nlo[a], xyz[a]), nhi[a] = std::max(nhi[a], xyz[a]);
+      }
+    }
+    if (any) {
+      for (int a = 0; a < 3; ++a) nlo[a] -= kMaxSkip, nhi[a] += kMaxSkip;
+      refresh_distance(nlo, nhi, threads);
+    }
   }
   if (pool_.size() > 4 * (size_t)stats_.entries + (1u << 16)) {
     rebuild_table(n_cells_);

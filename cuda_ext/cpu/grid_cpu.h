@@ -53,8 +53,10 @@ class HostGrid {
   void fill_triangles(const int32_t* faces_subset_or_null, int64_t count, int threads);
   void rebuild_table(size_t min_cells);
   int64_t insert_key(uint64_t key);  // slot of key, created if absent (single-threaded use)
-  void build_occupancy();
-  void set_occupied(int x, int y, int z);
+  void build_distance();
+  // Recompute the distance field over the cells [lo, hi] (clipped to the field).
+  void refresh_distance(const int* lo, const int* hi, int threads);
+  bool set_occupied(int x, int y, int z);  // true when the cell was empty in the field
 
   int64_t n_vertices_ = 0, n_faces_ = 0;
   std::vector<float> verts_;
@@ -74,7 +76,7 @@ class HostGrid {
   uint64_t n_cells_ = 0;
   std::vector<uint32_t> pool_;
 
-  std::vector<uint32_t> occupancy_;
+  std::vector<uint8_t> dist_;
   int olo_[3] = {0, 0, 0}, odims_[3] = {0, 0, 0};
 
   std::vector<uint64_t> dirty_keys_;

@@ -14,6 +14,7 @@ void TraceStats::add(const TraceStats& o) {
   tri_tests += o.tri_tests;
   cells_visited += o.cells_visited;
   words_changed += o.words_changed;
+  tri_repeats += o.tri_repeats;
 }
 
 namespace {
@@ -64,6 +65,7 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
     }
     st.tri_tests = cnt.tri_tests;
     st.cells_visited = cnt.cells_visited;
+    st.tri_repeats = cnt.tri_repeats;
 #pragma omp critical
     total.add(st);
   }
@@ -124,6 +126,7 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     }
     st.tri_tests = cnt.tri_tests;
     st.cells_visited = cnt.cells_visited;
+    st.tri_repeats = cnt.tri_repeats;
 #pragma omp critical
     total.add(st);
   }

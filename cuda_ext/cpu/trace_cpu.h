@@ -28,6 +28,7 @@ struct TraceStats {
   uint64_t tri_tests = 0;
   uint64_t cells_visited = 0;
   uint64_t words_changed = 0;
+  uint64_t tri_repeats = 0;  // tests saved by the mailbox
   void add(const TraceStats& o);
 };
 

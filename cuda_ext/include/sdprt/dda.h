@@ -66,4 +66,26 @@ SDPRT_HD bool dda_step(const GridView& g, DdaState& s, V3 org) {
   return true;
 }
 
+// Move to the cell of the point at parameter t (a jump over empty cells); false past the end.
+SDPRT_HD bool dda_jump(const GridView& g, DdaState& s, V3 org, V3 dir, float t) {
+  if (!(t <= s.t_end)) return false;
+  int c[3];
+  for (int a = 0; a < 3; ++a) {
+    c[a] = s.c[a];
+    if (s.step[a] == 0) continue;
+    const int n = cell_coord(org[a] + dir[a] * t, g.origin[a], g.inv_cell);
+    // never behind the current cell along the direction of travel; past the box: done
+    if (s.step[a] > 0) {
+      c[a] = max_(n, s.c[a]);
+      if (c[a] >= s.stop[a]) return false;
+    } else {
+      c[a] = min_(n, s.c[a]);
+      if (c[a] <= s.stop[a]) return false;
+    }
+  }
+  for (int a = 0; a < 3; ++a) s.c[a] = c[a];
+  s.t = t;
+  return true;
+}
+
 }  // namespace sdprt

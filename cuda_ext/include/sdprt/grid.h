@@ -20,9 +20,10 @@ struct GridView {
   // triangles: 9 floats each (a, b, c), and the object each belongs to (nullptr: one object)
   const float* tri;
   const int32_t* tri_object;
-  // dense bit per cell over [lo, hi] (nullptr when the box is too large): empty space is skipped
-  // without probing the hash table
-  const uint32_t* occupancy;
+  // dense field over a box of cells (nullptr when the box is too large): 0 for a cell that may
+  // hold triangles, else a lower bound on the chessboard distance, in cells, to the nearest such
+  // cell. Empty space is skipped without probing the hash table, several cells at a time.
+  const uint8_t* dist;
   int odims[3];
   int olo[3];
 };
@@ -36,13 +37,14 @@ SDPRT_HD int cell_coord(float p, float origin, float inv_cell) {
   return i;
 }
 
-SDPRT_HD bool occupied_bit(const GridView& g, int x, int y, int z) {
-  if (!g.occupancy) return true;
+constexpr int kMaxSkip = 8;  // cap of the distance field
+
+SDPRT_HD int empty_distance(const GridView& g, int x, int y, int z) {
+  if (!g.dist) return 0;
   const int ox = x - g.olo[0], oy = y - g.olo[1], oz = z - g.olo[2];
   if (ox < 0 || oy < 0 || oz < 0 || ox >= g.odims[0] || oy >= g.odims[1] || oz >= g.odims[2])
-    return true;  // outside the bitmap: ask the table
-  const uint64_t i = ((uint64_t)oz * (uint64_t)g.odims[1] + (uint64_t)oy) * (uint64_t)g.odims[0] + (uint64_t)ox;
-  return (g.occupancy[i >> 5] >> (i & 31)) & 1u;
+    return 0;  // outside the field: ask the table
+  return g.dist[((size_t)oz * (size_t)g.odims[1] + (size_t)oy) * (size_t)g.odims[0] + (size_t)ox];
 }
 
 // Conservative cell range of a triangle: its bounding box grown by a small fraction of a cell,

@@ -16,18 +16,39 @@ SDPRT_HD bool counts_as_occluder(const int32_t* tri_object, uint32_t t, int excl
 struct TraceCounters {
   uint64_t tri_tests = 0;
   uint64_t cells_visited = 0;
+  uint64_t tri_repeats = 0;
+};
+
+// The last few triangles a ray tested: a triangle that spans several cells along the ray is
+// tested once, not once per cell (triangles near the origin span most of the first cells).
+struct Mailbox {
+  static constexpr int kSize = 8;
+  uint32_t id[kSize];
+  int next = 0;
+  SDPRT_HD Mailbox() {
+    for (int i = 0; i < kSize; ++i) id[i] = 0xffffffffu;
+  }
+  SDPRT_HD bool seen(uint32_t t) const {
+    bool s = false;
+    for (int i = 0; i < kSize; ++i) s |= id[i] == t;
+    return s;
+  }
+  SDPRT_HD void put(uint32_t t) {
+    id[next] = t;
+    next = (next + 1) & (kSize - 1);
+  }
 };
 
 SDPRT_HD bool test_cell(const GridView& g, const RayPre& r, int x, int y, int z, int exclude,
-                        TraceCounters& cnt) {
-  ++cnt.cells_visited;
-  if (!occupied_bit(g, x, y, z)) return false;
+                        Mailbox& mb, TraceCounters& cnt) {
   const int64_t slot = find_slot(g.keys, g.mask, x, y, z);
   if (slot < 0) return false;
   const uint32_t b = g.start[slot], n = g.count[slot];
   for (uint32_t i = 0; i < n; ++i) {
     const uint32_t t = g.tri_index[b + i];
     if (!counts_as_occluder(g.tri_object, t, exclude)) continue;
+    if (mb.seen(t)) { ++cnt.tri_repeats; continue; }
+    mb.put(t);
     ++cnt.tri_tests;
     const float* p = g.tri + 9 * (size_t)t;
     if (hit_any(r, load_v3(p), load_v3(p + 3), load_v3(p + 6))) return true;
@@ -41,10 +62,22 @@ SDPRT_HD bool occluded_grid(const GridView& g, V3 org, V3 dir, float tmax, int e
   DdaState s = dda_begin(g, g.lo, g.hi, org, dir, tmax);
   if (!s.alive) return false;
   const RayPre r = make_ray(org, dir, tmax);
-  do {
-    if (test_cell(g, r, s.c[0], s.c[1], s.c[2], exclude, cnt)) return true;
-  } while (dda_step(g, s, org));
-  return false;
+  // a step of the ray that moves it at most one cell along every axis
+  const float cell_t = g.cell / max_(max_(absf(dir.x), absf(dir.y)), absf(dir.z));
+  Mailbox mb;
+  for (;;) {
+    ++cnt.cells_visited;
+    const int d = empty_distance(g, s.c[0], s.c[1], s.c[2]);
+    if (d == 0) {
+      if (test_cell(g, r, s.c[0], s.c[1], s.c[2], exclude, mb, cnt)) return true;
+    } else if (d >= 2) {
+      // Every cell within chessboard distance d-1 is empty; from the point where the ray entered
+      // this cell it can move d-1 cells along each axis without entering a cell within d.
+      if (dda_jump(g, s, org, dir, s.t + (float)(d - 1) * cell_t)) continue;
+      return false;
+    }
+    if (!dda_step(g, s, org)) return false;
+  }
 }
 
 SDPRT_HD bool occluded_brute(const float* tri, const int32_t* tri_object, uint32_t n_tri, V3 org,

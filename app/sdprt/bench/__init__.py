@@ -1,0 +1,19 @@
+"""`sdprt bench`: run time against error, backends side by side (issue 9)."""
+
+from __future__ import annotations
+
+import sys
+
+
+def add_parser(sub):
+    p = sub.add_parser("bench", help="benchmarks: run time against error, backends side by side",
+                       description="Benchmarks of run time against error; writes report.md, plots and results.json.")
+    p.add_argument("--quick", action="store_true", help="the short run (under 10 minutes here)")
+    p.add_argument("--out", default="bench-out", help="output folder")
+    return p
+
+
+def run(args) -> int:
+    from . import report
+
+    return report.main(args)
