@@ -9,11 +9,19 @@ front-hemisphere node's texel and packs the bits (bit k of vertex v in word k //
 Unlike the ray tracers this is approximate: a node is answered by the texel its direction falls in,
 i.e. by the ray through that texel's centre, so the bits can differ near silhouettes by up to half a
 texel (45° / resolution). The hemisphere test is the tracers' own float64 test, done on the host.
+Measured against the cpu bits (t = 21, spot and teapot; sdprt.bench_gl_depth): normalized-AO RMSE
+0.006 / 0.0046 / 0.003 / 0.0023 at 32 / 64 / 128 / 256 texels per face. The default, 128, is well
+inside the goal (0.02) and costs little more than 64 on llvmpipe, where drawing the model once per
+receiver (O(V F)) dominates, not the texels.
 
-Ray origin: the vertex moved along its normal by OFFSET_REL × the bounding-box diagonal; the near
-plane sits NEAR_REL × the diagonal ahead of the origin (along each face's axis). Both are relative
-to the model's size, so the result does not depend on its units. Geometry is centred on the
-bounding-box centre before it becomes float32, so distance from the origin does not cost precision.
+Ray origin: the vertex moved along its normal by OFFSET_REL × the bounding-box diagonal (about the
+tracers' 256-ulp offset for a model near the origin); the near plane sits NEAR_REL × the diagonal
+ahead of it along each face's axis. A larger near plane would clip coincident or touching surfaces
+(e.g. the teapot's handle where it meets the body) that the tracers see. Both are relative to the
+model's size, and geometry is centred on the bounding-box centre before it becomes float32, so
+the bits do not change when the model is scaled or moved far from the origin. Triangles wholly on
+or below the receiver's tangent plane through the origin are culled: no front-hemisphere ray can
+meet them, so this is exact; it made spot 5x faster on llvmpipe.
 """
 
 from __future__ import annotations
@@ -169,7 +177,8 @@ def bake_depth(vertices, faces, normals, points, max_distance=math.inf, resoluti
 
         from .visibility import pack_bits
 
-        with progress_bar(f"gl-depth bake ({res}² per face)", n_vert, enabled=progress is not False) as update:
+        with progress_bar(f"gl-depth bake ({res}² per face)", n_vert, enabled=progress is not False,
+                          delay=0.0 if progress is True else 1.0) as update:
             for r0 in range(0, n_vert, b_max):
                 r1 = min(n_vert, r0 + b_max)
                 nb = r1 - r0
@@ -203,7 +212,7 @@ def bake_depth(vertices, faces, normals, points, max_distance=math.inf, resoluti
                 stats["seconds_render"] += t1 - t0
                 stats["seconds_lookup"] += t2 - t1
                 update(r1)
-    finally:
+    finally:  # leave a caller's context with the default blending it most likely expects
         ctx.blend_equation = moderngl.FUNC_ADD
         ctx.disable(moderngl.BLEND)
         for obj in reversed(released):
