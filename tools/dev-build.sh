@@ -7,4 +7,7 @@ PY=${PYTHON:-python3}
 NB=$("$PY" -m nanobind --cmake_dir)
 cmake -S . -B build/dev -DCMAKE_BUILD_TYPE=Release -Dnanobind_DIR="$NB" -DPython_EXECUTABLE="$(command -v "$PY")" ${SDPRT_CMAKE_ARGS:-} >/dev/null
 cmake --build build/dev -j"${JOBS:-2}"
-cp -f build/dev/_core*.so app/sdprt/
+# replace atomically: a running process that has the old module mapped must not see it change
+for so in build/dev/_core*.so; do
+  cp -f "$so" "app/sdprt/.$(basename "$so").tmp" && mv -f "app/sdprt/.$(basename "$so").tmp" "app/sdprt/$(basename "$so")"
+done

@@ -1,0 +1,311 @@
+"""Visibility of a moving scene, kept exact incrementally (DESIGN.md, "When something moves").
+
+Where a bit is updated. Each object o has a rigid transform T_o(t) = [R_o | p_o] and local
+vertices that may deform. Its bit k refers to the world direction R_o x_k: the nodes ride with
+the object (a rotated design is again a design), so the light for o is sampled at R_o x_k.
+
+    V_o = S_o & C_o
+    S_o  self-visibility: o's rays against o's own triangles, traced in o's local frame. Rigid
+         motion leaves it untouched; deformation retraces only what can have changed.
+    C_o  cross-visibility: o's rays (only those with S_o = 1) against every other object's
+         triangles, traced in world space over one spatial hash grid of all objects.
+
+A full bake and an incremental step compute S and C with the same arithmetic on the same
+float32 inputs (geometry relative to fixed centres taken at t = 0), so incremental equals full,
+bit for bit. An incremental step re-bins only the triangles that moved (their cells are the dirty
+cells), retraces every ray of a receiver that moved, and, of the others, only the rays that cross a
+dirty cell. Every skip is counted."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .visibility import offset_scale, words_per_vertex
+
+COUNTERS = ("rays_traced_self", "rays_traced_cross", "rays_skipped_hemisphere", "rays_skipped_self_occluded",
+            "rays_skipped_clean", "rays_skipped_static", "triangles_moved", "dirty_cells", "words_changed")
+
+
+def _add(total: dict, s: dict, kind: str, per_object: dict | None = None) -> None:
+    for d in (total, per_object) if per_object is not None else (total,):
+        d[f"rays_traced_{kind}"] += s["rays_traced"]
+        d["rays_skipped_hemisphere"] += s["rays_skipped_hemisphere"]
+        d["rays_skipped_self_occluded"] += s["rays_skipped_mask"]
+        d["rays_skipped_clean"] += s["rays_skipped_clean"]
+
+
+@dataclass
+class ObjectState:
+    local_pos: np.ndarray  # (V, 3) float32, relative to the object's local centre
+    local_nrm: np.ndarray  # (V, 3) float64
+    world_pos: np.ndarray  # (V, 3) float32, relative to the scene centre
+    world_nrm: np.ndarray  # (V, 3) float64
+    rotation: np.ndarray  # (3, 3) R_o
+    self_bits: np.ndarray  # (V, W) uint32
+    cross_bits: np.ndarray  # (V, W) uint32
+
+
+@dataclass
+class StepReport:
+    t: float
+    counters: dict
+    seconds: float
+    by_object: list = field(default_factory=list)  # the same counters for each object's receivers
+    changed_words: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # flat indices into bits()
+
+    @property
+    def rays_traced(self) -> int:
+        return int(self.counters["rays_traced_self"] + self.counters["rays_traced_cross"])
+
+
+class DynamicScene:
+    """Bits of a scene at a time t, computed in full (`bake_full`) or stepped (`step`)."""
+
+    def __init__(self, scene, points=None, weights=None, max_distance: float | None = None,
+                 threads: int = 0, backend: str = "cpu"):
+        from . import _core
+
+        if backend not in ("cpu", "brute"):
+            raise ValueError(f"dynamic scenes run on the 'cpu' backend (asked for {backend!r})")
+        self._core = _core
+        self.scene = scene
+        if points is None:
+            points, weights = scene.points()
+        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self.weights = (np.full(len(self.points), 1.0 / len(self.points)) if weights is None
+                        else np.asarray(weights, dtype=np.float64))
+        md = scene.ao_max_distance if max_distance is None else max_distance
+        self.max_distance = math.inf if md is None else float(md)
+        self.threads = int(threads)
+        self.W = words_per_vertex(len(self.points))
+        self.objects = list(scene.objects)
+        if not self.objects:
+            raise ValueError(f"scene {scene.name!r} has no objects")
+        # fixed centres (from t = 0): the float32 inputs of a state do not depend on its history
+        self.local_centres = [0.5 * (o.rest_vertices.min(0) + o.rest_vertices.max(0)) for o in self.objects]
+        wv = np.concatenate([o.world_vertices(0.0) for o in self.objects])
+        self.scene_centre = 0.5 * (wv.min(0) + wv.max(0))
+        self.offsets = np.cumsum([0] + [o.n_vertices for o in self.objects])
+        self._faces_world = np.concatenate([o.faces.astype(np.int64) + b for o, b in
+                                            zip(self.objects, self.offsets[:-1])]).astype(np.int32)
+        self._face_object = np.concatenate([np.full(o.n_faces, i, np.int32) for i, o in enumerate(self.objects)])
+        self.t: float | None = None
+        self.states: list[ObjectState] = []
+        self.local_grids = []
+        self.world_grid = None
+
+    # -- the inputs of a state ---------------------------------------------------------------
+    def _inputs(self, i: int, t: float):
+        o = self.objects[i]
+        lv = o.local_vertices(t)
+        ln = o.local_normals(t)
+        M = o.transform(t)
+        R = M[:3, :3]
+        wv = lv @ R.T + M[:3, 3]
+        wn = ln @ R.T
+        local_pos = np.ascontiguousarray(lv - self.local_centres[i], dtype=np.float32)
+        world_pos = np.ascontiguousarray(wv - self.scene_centre, dtype=np.float32)
+        return local_pos, np.ascontiguousarray(ln), world_pos, np.ascontiguousarray(wn), R
+
+    def directions(self, i: int) -> np.ndarray:
+        """World directions of object i's bits: R_o x_k."""
+        return np.ascontiguousarray(self.points @ self.states[i].rotation.T)
+
+    @property
+    def _multi(self) -> bool:
+        return len(self.objects) > 1
+
+    # -- full bake ---------------------------------------------------------------------------
+    def bake_full(self, t: float) -> StepReport:
+        core = self._core
+        t0 = time.perf_counter()
+        counters = dict.fromkeys(COUNTERS, 0)
+        per = [dict.fromkeys(COUNTERS, 0) for _ in self.objects]
+        self.states, self.local_grids = [], []
+        for i, o in enumerate(self.objects):
+            lp, ln, wp, wn, R = self._inputs(i, t)
+            g = core.Grid(lp, o.faces, None, 0.0, self.threads)
+            self.local_grids.append(g)
+            S = np.zeros((o.n_vertices, self.W), np.uint32)
+            s = core.trace(g, lp, ln, self.points, S, 0, len(lp), self.max_distance, offset_scale(lp),
+                           None, None, "grid", self.threads)
+            _add(counters, s, "self", per[i])
+            C = np.full((o.n_vertices, self.W), 0xFFFFFFFF, np.uint32)
+            self.states.append(ObjectState(lp, ln, wp, wn, R, S, C))
+        if self._multi:
+            allpos = np.concatenate([st.world_pos for st in self.states])
+            self.world_grid = core.Grid(allpos, self._faces_world, self._face_object, 0.0, self.threads)
+            for i, st in enumerate(self.states):
+                st.cross_bits = np.zeros_like(st.self_bits)
+                s = core.trace(self.world_grid, st.world_pos, st.world_nrm, self.directions(i), st.cross_bits,
+                               0, len(st.world_pos), self.max_distance, offset_scale(st.world_pos),
+                               np.full(len(st.world_pos), i, np.int32), st.self_bits, "grid", self.threads)
+                _add(counters, s, "cross", per[i])
+        self.t = float(t)
+        return StepReport(self.t, counters, time.perf_counter() - t0, per)
+
+    # -- incremental step --------------------------------------------------------------------
+    def step(self, t: float) -> StepReport:
+        """Move the state to time t, recomputing only what can have changed."""
+        if self.t is None:
+            return self.bake_full(t)
+        core = self._core
+        t0 = time.perf_counter()
+        counters = dict.fromkeys(COUNTERS, 0)
+        per = [dict.fromkeys(COUNTERS, 0) for _ in self.objects]
+        changed: list[np.ndarray] = []
+        new = [self._inputs(i, t) for i in range(len(self.objects))]
+        before = [(st.self_bits & st.cross_bits) for st in self.states] if self._multi else None
+        self_changed = []
+        # self-visibility: only deforming objects can change it
+        for i, (o, st) in enumerate(zip(self.objects, self.states)):
+            lp, ln = new[i][0], new[i][1]
+            moved = (np.any(lp != st.local_pos, axis=1) | np.any(ln != st.local_nrm, axis=1))
+            if not moved.any():
+                self_changed.append(np.zeros(o.n_vertices, bool))
+                counters["rays_skipped_static"] += o.n_vertices * len(self.points)
+                per[i]["rays_skipped_static"] += o.n_vertices * len(self.points)
+                continue
+            g = self.local_grids[i]
+            counters["triangles_moved"] += g.update(lp, self.threads)
+            counters["dirty_cells"] += g.dirty_cells
+            s, words = core.retrace(g, lp, ln, self.points, st.self_bits, moved.astype(np.uint8), 0, len(lp),
+                                    self.max_distance, offset_scale(lp), None, None, self.threads)
+            _add(counters, s, "self", per[i])
+            sc = moved.copy()
+            sc[np.asarray(words, np.int64) // self.W] = True
+            self_changed.append(sc)
+            st.local_pos, st.local_nrm = lp, ln
+            if not self._multi:
+                changed.append(np.asarray(words, np.int64) + self.offsets[i] * self.W)
+        if self._multi:
+            allpos = np.concatenate([n[2] for n in new])
+            n_moved = self.world_grid.update(allpos, self.threads)
+            counters["triangles_moved"] += n_moved
+            counters["dirty_cells"] += self.world_grid.dirty_cells
+            for i, (o, st) in enumerate(zip(self.objects, self.states)):
+                _, _, wp, wn, R = new[i]
+                rotated = not np.array_equal(R, st.rotation)
+                st.rotation = R
+                moved = (np.any(wp != st.world_pos, axis=1) | np.any(wn != st.world_nrm, axis=1)
+                         | self_changed[i] | rotated)
+                st.world_pos, st.world_nrm = wp, wn
+                if not moved.any() and n_moved == 0:
+                    counters["rays_skipped_static"] += o.n_vertices * len(self.points)
+                    per[i]["rays_skipped_static"] += o.n_vertices * len(self.points)
+                    continue
+                s, _ = core.retrace(self.world_grid, wp, wn, self.directions(i), st.cross_bits,
+                                    moved.astype(np.uint8), 0, len(wp), self.max_distance, offset_scale(wp),
+                                    np.full(len(wp), i, np.int32), st.self_bits, self.threads)
+                _add(counters, s, "cross", per[i])
+            for i, st in enumerate(self.states):
+                diff = np.flatnonzero(((st.self_bits & st.cross_bits) != before[i]).ravel())
+                changed.append(diff + self.offsets[i] * self.W)
+        else:
+            self.states[0].rotation = new[0][4]
+            self.states[0].world_pos, self.states[0].world_nrm = new[0][2], new[0][3]
+        cw = np.concatenate(changed) if changed else np.zeros(0, np.int64)
+        counters["words_changed"] = int(len(cw))
+        self.t = float(t)
+        return StepReport(self.t, counters, time.perf_counter() - t0, per, cw)
+
+    # -- results -----------------------------------------------------------------------------
+    def bits(self) -> np.ndarray:
+        """V = S & C of all objects, concatenated in scene order, (sum V_o, W) uint32."""
+        return np.concatenate([st.self_bits & st.cross_bits for st in self.states])
+
+    def normals_local(self) -> np.ndarray:
+        return np.concatenate([st.local_nrm for st in self.states])
+
+    def rotations(self) -> np.ndarray:
+        """(n_objects, 3, 3): R_o of each object; bit k of object o is the direction R_o x_k."""
+        return np.stack([st.rotation for st in self.states])
+
+    def ao(self, normalized: bool = False) -> np.ndarray:
+        # n_world . R x_k = n_local . x_k: AO in the local frame with the design itself
+        from .visibility import BakeResult
+
+        r = BakeResult(self.bits(), self.points, self.weights, self.normals_local(), "cpu", self.max_distance)
+        return r.ao_normalized() if normalized else r.ao()
+
+
+def run_to_frame(scene, frame: int, incremental: bool, points=None, weights=None, max_distance=None,
+                 threads: int = 0, progress=None):
+    """State at `frame`: a full bake, or a full bake of frame 0 then incremental steps to it."""
+    from .progress import progress_bar
+
+    if frame < 0:
+        raise ValueError(f"--frame must be >= 0, got {frame}")
+    if frame >= scene.n_frames:
+        raise ValueError(f"--frame {frame} is past the scene's last frame ({scene.n_frames - 1})")
+    dyn = DynamicScene(scene, points, weights, max_distance, threads)
+    steps: list[StepReport] = []
+    if not incremental:
+        first = dyn.bake_full(scene.frame_time(frame))
+        return dyn, first, steps
+    first = dyn.bake_full(scene.frame_time(0))
+    with progress_bar("stepping", frame, enabled=progress is not False) as update:
+        for f in range(1, frame + 1):
+            steps.append(dyn.step(scene.frame_time(f)))
+            update(f)
+    return dyn, first, steps
+
+
+def bake_scene_cli(args) -> int:
+    """`sdprt bake SCENE [--frame F [--incremental]]`."""
+    import json
+    from pathlib import Path
+
+    from .bake_cli import write_npz_atomic
+    from .scene import load_scene
+
+    t_start = time.perf_counter()
+    scene = load_scene(args.input)
+    if args.backend not in ("cpu", "auto"):
+        raise ValueError(f"scene bakes run on the cpu backend; --backend {args.backend} is for mesh files")
+    if args.points is not None:
+        from . import designs
+
+        points, weights = designs.from_file(args.points)
+    elif args.t is not None:
+        points, weights = scene.points(t=args.t)
+    else:
+        points, weights = scene.points()
+    frame = 0 if args.frame is None else int(args.frame)
+    md = None if math.isinf(args.max_distance) else args.max_distance
+    dyn, first, steps = run_to_frame(scene, frame, args.incremental, points, weights, md, args.threads,
+                                     progress=False if args.no_progress else None)
+    bits = dyn.bits()
+    ao = dyn.ao()
+    aon = dyn.ao(normalized=True)
+    out = args.out or Path(f"{scene.name}.frame{frame:04d}.bake.npz")
+    names = np.array([o.name for o in dyn.objects])
+    write_npz_atomic(out, bits=bits, ao=ao.astype(np.float32), ao_normalized=aon.astype(np.float32),
+                     directions=dyn.points, weights=dyn.weights, rotations=dyn.rotations(),
+                     object_offsets=dyn.offsets, object_names=names,
+                     vertices=np.concatenate([o.world_vertices(scene.frame_time(frame)) for o in dyn.objects]),
+                     normals=np.concatenate([st.world_nrm for st in dyn.states]), faces=dyn._faces_world)
+    c = first.counters
+    info = {
+        "input": str(args.input), "scene": scene.name, "out": str(out), "frame": frame,
+        "incremental": bool(args.incremental), "vertices": int(dyn.offsets[-1]), "faces": len(dyn._faces_world),
+        "objects": len(dyn.objects), "directions": len(dyn.points), "backend": "cpu",
+        "rays_traced": int(c["rays_traced_self"] + c["rays_traced_cross"]),
+        "rays_traced_self": int(c["rays_traced_self"]), "rays_traced_cross": int(c["rays_traced_cross"]),
+        "rays_skipped_hemisphere": int(c["rays_skipped_hemisphere"]),
+        "rays_skipped_self_occluded": int(c["rays_skipped_self_occluded"]),
+        "seconds_build": 0.0, "seconds_trace": first.seconds, "seconds_total": time.perf_counter() - t_start,
+        "mrays_per_s": (c["rays_traced_self"] + c["rays_traced_cross"]) / first.seconds / 1e6 if first.seconds else None,
+    }
+    if args.incremental:
+        info["rays_traced_incremental"] = int(sum(s.rays_traced for s in steps))
+        info["seconds_incremental"] = float(sum(s.seconds for s in steps))
+        info["rays_traced_per_step_max"] = int(max((s.rays_traced for s in steps), default=0))
+        info["rays_skipped_clean_incremental"] = int(sum(s.counters["rays_skipped_clean"] for s in steps))
+        info["words_changed_incremental"] = int(sum(s.counters["words_changed"] for s in steps))
+    print(json.dumps(info))
+    return 0

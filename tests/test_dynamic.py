@@ -1,0 +1,265 @@
+"""Dynamic scenes: incremental equals full, and every skip rule is counted (issue 7)."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import random_rotation
+from sdprt import designs
+from sdprt.dynamic import DynamicScene
+from sdprt.scene import load_scene
+from sdprt.scene.model import Material, SceneObject
+
+
+class Scripted:
+    """A scene whose objects follow arbitrary per-time states given as tables."""
+
+    def __init__(self, objects, max_distance=None):
+        self.name = "scripted"
+        self.objects = objects
+        self.ao_max_distance = max_distance
+        self.n_frames = 10 ** 6
+
+    def frame_time(self, i):
+        return float(i)
+
+
+class ScriptedObject:
+    def __init__(self, name, mesh, motion):
+        self.name = name
+        self.faces = np.asarray(mesh.faces, np.int32)
+        self.rest_vertices = np.asarray(mesh.vertices, float)
+        self.n_vertices, self.n_faces = len(self.rest_vertices), len(self.faces)
+        self.motion = motion  # t -> (local vertices, 4x4)
+
+    def local_vertices(self, t):
+        return self.motion(t)[0]
+
+    def local_normals(self, t):
+        from sdprt.mesh import area_weighted_normals
+
+        return area_weighted_normals(self.local_vertices(t), self.faces)
+
+    def transform(self, t):
+        return self.motion(t)[1]
+
+    def world_vertices(self, t):
+        v, M = self.motion(t)
+        return v @ M[:3, :3].T + M[:3, 3]
+
+
+def random_motion(mesh, seed, rigid_prob=0.5, deform_prob=0.5, static=False):
+    rng = np.random.default_rng(seed)
+    table = {}
+    base = np.asarray(mesh.vertices, float)
+
+    def motion(t):
+        t = int(t)
+        if static or t == 0:
+            return base.copy(), np.eye(4)
+        if t not in table:
+            r = np.random.default_rng(seed * 1000 + t)
+            M = np.eye(4)
+            if r.random() < rigid_prob:
+                M[:3, :3] = random_rotation(r) if r.random() < 0.5 else np.eye(3)
+                M[:3, 3] = r.uniform(-0.8, 0.8, 3)
+            v = base.copy()
+            if r.random() < deform_prob:
+                # move a random patch of vertices
+                c = v[r.integers(len(v))]
+                near = np.linalg.norm(v - c, axis=1) < r.uniform(0.2, 0.6)
+                v[near] += r.normal(scale=0.05, size=3)
+            table[t] = (v, M)
+        return table[t]
+
+    return motion
+
+
+def make_scene(seed, n_objects=3, max_distance=None):
+    rng = np.random.default_rng(seed)
+    meshes = [trimesh.creation.box((3, 0.1, 3)), trimesh.creation.icosphere(2, radius=0.4),
+              trimesh.creation.torus(0.5, 0.15, major_sections=16, minor_sections=8)]
+    objs = []
+    for i in range(n_objects):
+        m = meshes[i % len(meshes)].copy()
+        m.apply_translation(rng.uniform(-0.5, 0.5, 3) * [1, 0, 1] + [0, 0.5 * i, 0])
+        objs.append(ScriptedObject(f"o{i}", m, random_motion(m, seed * 10 + i, static=(i == 0))))
+    return Scripted(objs, max_distance)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_incremental_equals_full_under_random_motion(seed):
+    x, w = designs.load(7)
+    scene = make_scene(seed, max_distance=None if seed % 2 else 1.5)
+    inc = DynamicScene(scene, x, w)
+    inc.bake_full(0)
+    for t in range(1, 6):
+        rep = inc.step(t)
+        full = DynamicScene(scene, x, w)
+        full.bake_full(t)
+        assert np.array_equal(inc.bits(), full.bits()), f"seed {seed} step {t}"
+        # the changed words the step reports are exactly where the bits changed
+        assert rep.counters["words_changed"] == len(rep.changed_words)
+
+
+def test_incremental_equals_full_on_shipped_animated_scenes():
+    x, w = designs.load(5)
+    for name in ("default", "cornell", "spin", "flag", "bend"):
+        scene = load_scene(name)
+        assert any(o.is_animated for o in scene.objects)
+        inc = DynamicScene(scene, x, w)
+        inc.bake_full(scene.frame_time(0))
+        before = inc.bits()
+        total = 0
+        for f in (1, 2, 3):
+            rep = inc.step(scene.frame_time(f))
+            total += rep.rays_traced
+            prev = before
+            before = inc.bits()
+            changed = np.flatnonzero((prev != before).ravel())
+            assert set(changed.tolist()) <= set(rep.changed_words.tolist()), name
+        full = DynamicScene(scene, x, w)
+        rf = full.bake_full(scene.frame_time(3))
+        assert np.array_equal(inc.bits(), full.bits()), name
+        assert total / 3 < rf.rays_traced, name  # a step costs less than a rebake
+
+
+def test_changed_words_are_exactly_the_changes():
+    x, w = designs.load(9)
+    scene = load_scene("default")
+    d = DynamicScene(scene, x, w)
+    d.bake_full(0.0)
+    b0 = d.bits()
+    rep = d.step(scene.frame_time(1))
+    b1 = d.bits()
+    assert np.array_equal(np.sort(rep.changed_words), np.flatnonzero((b0 != b1).ravel()))
+    assert 0 < len(rep.changed_words) < b1.size
+
+
+def test_static_scene_traces_nothing_per_frame():
+    x, w = designs.load(9)
+    scene = load_scene("buddha")
+    assert not any(o.is_animated for o in scene.objects)
+    d = DynamicScene(scene, x, w)
+    first = d.bake_full(0.0)
+    assert first.rays_traced > 0
+    for f in (1, 2, 5):
+        rep = d.step(scene.frame_time(f))
+        assert rep.rays_traced == 0
+        assert rep.counters["triangles_moved"] == 0 and rep.counters["dirty_cells"] == 0
+        assert rep.counters["rays_skipped_static"] > 0
+
+
+def test_rotating_the_light_traces_nothing():
+    # the environment's rotation is not an input of the visibility state at all: stepping a
+    # scene whose objects stand still while its light turns changes no bit and traces no ray
+    x, w = designs.load(9)
+    import dataclasses
+
+    scene = load_scene("buddha")
+    scene.environment = dataclasses.replace(scene.environment, rotation_speed=90.0)
+    d = DynamicScene(scene, x, w)
+    d.bake_full(0.0)
+    b = d.bits()
+    rep = d.step(2.0)
+    assert rep.rays_traced == 0 and np.array_equal(b, d.bits())
+
+
+def test_object_moving_where_no_rays_reach_costs_no_cross_rays():
+    x, w = designs.load(9)
+    box = trimesh.creation.box((2, 0.05, 2))
+    top = box.submesh([np.flatnonzero(box.face_normals[:, 1] > 0.9)], append=True)  # faces up only
+    blob = trimesh.creation.icosphere(2, radius=0.2)
+
+    def below(t):  # moves about under the sheet, where its upward rays never go
+        M = np.eye(4)
+        M[:3, 3] = [0.3 * np.sin(t), -1.0 - 0.2 * np.cos(t), 0.0]
+        return np.asarray(blob.vertices, float), M
+
+    still = np.asarray(top.vertices, float)
+    d = DynamicScene(Scripted([ScriptedObject("sheet", top, lambda t: (still, np.eye(4))),
+                               ScriptedObject("blob", blob, below)]), x, w)
+    d.bake_full(0)
+    rep = d.step(1)
+    sheet, moving = rep.by_object
+    assert moving["rays_traced_cross"] > 0                      # the blob's own receivers moved
+    assert sheet["rays_traced_cross"] == 0 and sheet["rays_traced_self"] == 0
+    assert sheet["rays_skipped_clean"] > 0 and sheet["rays_skipped_hemisphere"] > 0
+    assert rep.counters["dirty_cells"] > 0
+
+
+def test_max_distance_limits_what_a_move_touches():
+    x, w = designs.load(9)
+    ground = trimesh.creation.box((4, 0.05, 4)).subdivide().subdivide().subdivide()
+    ball = trimesh.creation.icosphere(2, radius=0.2)
+
+    def far_ball(t):
+        M = np.eye(4)
+        M[:3, 3] = [0.2 * t, 3.0, 0.0]  # 3 above the ground, beyond max_distance 1
+        return np.asarray(ball.vertices, float), M
+
+    objs = [ScriptedObject("ground", ground, lambda t: (np.asarray(ground.vertices, float), np.eye(4))),
+            ScriptedObject("ball", ball, far_ball)]
+    near = DynamicScene(Scripted(objs, max_distance=1.0), x, w)
+    near.bake_full(0)
+    far = DynamicScene(Scripted(objs), x, w)
+    far.bake_full(0)
+    rn, rf = near.step(1), far.step(1)
+    assert rn.by_object[0]["rays_traced_cross"] == 0
+    assert rf.by_object[0]["rays_traced_cross"] > 0
+
+
+def test_rigid_motion_keeps_self_visibility():
+    x, w = designs.load(9)
+    scene = load_scene("spin")
+    d = DynamicScene(scene, x, w)
+    d.bake_full(0.0)
+    spinning = [i for i, o in enumerate(scene.objects) if o.is_rigid_animated and not o.is_deforming]
+    assert spinning
+    s0 = [d.states[i].self_bits.copy() for i in spinning]
+    rep = d.step(scene.frame_time(5))
+    for i, s in zip(spinning, s0):
+        assert np.array_equal(d.states[i].self_bits, s)
+        assert rep.by_object[i]["rays_traced_self"] == 0
+        assert rep.by_object[i]["rays_traced_cross"] > 0
+    # the bits ride with the object: its directions are R x_k
+    R = d.rotations()[spinning[0]]
+    assert np.allclose(d.directions(spinning[0]), x @ R.T)
+
+
+def test_full_scene_bake_agrees_with_a_direct_world_bake():
+    # S & C (self in the local frame, cross in world) against one trace of the joined world mesh
+    from sdprt import visibility as V
+
+    x, w = designs.load(9)
+    scene = load_scene("default")
+    d = DynamicScene(scene, x, w)
+    d.bake_full(0.0)
+    v, f, n = scene.world_mesh(0.0)
+    direct = V.bake(v, f, n, x, w, progress=False)  # identity rotations at t = 0 for this scene
+    if not np.allclose(d.rotations(), np.eye(3)):
+        pytest.skip("objects are rotated at t = 0")
+    diff = np.unpackbits((direct.bits ^ d.bits()).view(np.uint8)).sum()
+    assert diff <= 1e-3 * direct.stats["rays_traced"]
+
+
+def test_bake_command_on_scene_incremental_matches_full(tmp_path):
+    def bake(*extra):
+        out = tmp_path / ("_".join(extra) or "full") 
+        p = subprocess.run([sys.executable, "-m", "sdprt", "bake", "default", "--t", "5", "--frame", "4",
+                            "--out", str(out.with_suffix(".npz")), *extra], capture_output=True, text=True)
+        assert p.returncode == 0, p.stderr
+        return json.loads(p.stdout.strip().splitlines()[-1]), np.load(out.with_suffix(".npz"))
+
+    info_i, z_i = bake("--incremental")
+    info_f, z_f = bake()
+    assert np.array_equal(z_i["bits"], z_f["bits"])
+    assert info_i["rays_traced_incremental"] / 4 < info_f["rays_traced"]
+    assert "seconds_incremental" in info_i
+    p = subprocess.run([sys.executable, "-m", "sdprt", "bake", "default", "--frame", "100000"],
+                       capture_output=True, text=True)
+    assert p.returncode == 1 and "past the scene's last frame" in p.stderr
