@@ -227,3 +227,68 @@ def test_video_writer_rejects_wrong_frames(tmp_path):
     with pytest.raises(ValueError, match="even"):
         VideoWriter(tmp_path / "odd.mp4", (33, 16))
     assert leftovers(tmp_path) == []
+
+
+VIEWER_SCRIPT = r"""
+import sys, time
+import glfw
+from pathlib import Path
+from sdprt.viewer import Viewer
+
+mesh, out_dir, shot = sys.argv[1], Path(sys.argv[2]), sys.argv[3]
+v = Viewer(mesh, size=(321, 241), t=5, use_cache=False, rotation_speed=120.0, record_dir=out_dir, record_fps=30)
+while v.baking:
+    v.draw(0.0); glfw.poll_events()
+v.on_key(v.win, glfw.KEY_R, 0, glfw.PRESS, 0)
+assert v.recording is not None, v.record_message
+for i in range(14):
+    if i == 10:
+        v.screenshot_requests.append(shot)
+    v.draw(1 / 30); glfw.swap_buffers(v.win)
+    time.sleep(1 / 25)
+v.on_key(v.win, glfw.KEY_R, 0, glfw.PRESS, 0)
+assert v.recording is None
+v.close()
+print("OK", v.recorded)
+"""
+
+
+def test_viewer_records_the_live_view(tmp_path):
+    import os
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import trimesh
+    from PIL import Image
+
+    if not shutil.which("xvfb-run"):
+        pytest.skip("xvfb-run is not installed")
+    mesh = tmp_path / "box.obj"
+    trimesh.creation.box(extents=(1.0, 0.6, 0.3)).subdivide().export(mesh)
+    script = tmp_path / "drive.py"
+    script.write_text(VIEWER_SCRIPT)
+    rec_dir = tmp_path / "videos"
+    rec_dir.mkdir()
+    shot = tmp_path / "shot.png"
+    app = str(Path(__file__).resolve().parents[1] / "app")
+    env = dict(os.environ, PYTHONPATH=app, SDPRT_CACHE_DIR=str(tmp_path / "cache"))
+    p = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 800x600x24", sys.executable, str(script), str(mesh),
+                        str(rec_dir), str(shot)], env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    videos = list(rec_dir.iterdir())
+    assert len(videos) == 1 and videos[0].name.startswith("sdprt-") and videos[0].suffix == ".mp4"
+    info, frames = decode(videos[0])
+    assert info == ("h264", "yuv420p", 320, 240)  # the odd window size rounded down to even
+    assert 8 <= len(frames) <= 14  # one per drawn frame, less any drawn faster than 30 fps
+    assert motion(frames) > 1.0  # the light turned while recording
+
+    def red(img):
+        img = img.astype(int)
+        return ((img[..., 0] > 180) & (img[..., 1] < 80) & (img[..., 2] < 80)).sum()
+
+    # the window showed the red REC indicator in its top-right corner; the video leaves it out
+    ui = np.asarray(Image.open(shot).convert("RGB"))
+    assert red(ui[:45, -135:]) > 20
+    assert all(red(f[:45, -135:]) == 0 for f in frames)

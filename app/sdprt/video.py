@@ -271,3 +271,55 @@ class ReadbackRing:
         for b in self._bufs:
             b.release()
         self._bufs = []
+
+
+class LiveRecording:
+    """A recording of an interactive view: frames placed by the wall clock at a constant frame
+    rate (pts = round(elapsed * fps); a frame drawn faster than that is skipped, a slow one holds
+    the previous picture), so the video plays at the speed it was seen. Same writer, encoder
+    thread and PBO ring as `sdprt record`."""
+
+    def __init__(self, ctx, path, size, fps: float = 30.0, crf: int | None = None):
+        w, h = int(size[0]) // 2 * 2, int(size[1]) // 2 * 2  # yuv420p: drop an odd last row/column
+        self.size = (w, h)
+        self.fps = float(fps)
+        self.writer = VideoWriter(path, self.size, fps, crf=crf)
+        self.encoder = AsyncEncoder(self.writer, depth=8)
+        self.ring = ReadbackRing(ctx, self.size, depth=3)
+        self.path = self.writer.path
+        self.started: float | None = None
+        self._last_pts = -1
+        self.captured = 0
+
+    def elapsed(self, now: float) -> float:
+        return 0.0 if self.started is None else now - self.started
+
+    def capture(self, fbo, now: float) -> bool:
+        """Start reading the bottom-left `size` pixels of `fbo`; True if the frame was taken."""
+        if self.started is None:
+            self.started = now
+        pts = int(round((now - self.started) * self.fps))
+        if pts <= self._last_pts:
+            return False
+        self._last_pts = pts
+        for tag, rgb in self.ring.push(fbo, pts):
+            self.encoder.put(rgb, tag)
+        self.captured += 1
+        return True
+
+    def stop(self) -> Path | None:
+        """Encode what is in flight and close the file; returns its path (None if empty)."""
+        try:
+            for tag, rgb in self.ring.drain():
+                self.encoder.put(rgb, tag)
+        except BaseException:
+            self.encoder.abort()
+            raise
+        finally:
+            self.ring.release()
+        return self.encoder.close()
+
+    def abort(self) -> None:
+        self.ring.discard()
+        self.ring.release()
+        self.encoder.abort()

@@ -2,8 +2,9 @@
 backends, so no PyOpenGL) around the same Renderer that `sdprt render` uses headless.
 
 Mouse: left drag orbits, right or middle drag pans, wheel zooms, shift + left drag turns the light.
-Keys: space starts/stops the light's rotation, F frames the model, S saves a screenshot, H hides
-the panel, Esc quits. Baking runs on a worker thread (the core releases the GIL), so the window
+Keys: space starts/stops the light's rotation, F frames the model, S saves a screenshot, R starts
+and stops recording a video of the view (H.264/MP4, the panel left out, a red REC mm:ss shown),
+H hides the panel, Esc quits. Baking runs on a worker thread (the core releases the GIL), so the window
 keeps drawing while it works."""
 
 from __future__ import annotations
@@ -30,8 +31,8 @@ def add_parser(sub):
     p = sub.add_parser("view", help="open the interactive viewer (default scene when no INPUT)",
                        description="Interactive viewer: AO and SDPRT shading under a rotating environment. "
                                    "Left drag orbits, right/middle drag pans, wheel zooms, shift+drag turns the "
-                                   "light; space toggles the light's rotation, F frames, S screenshot, H hides "
-                                   "the panel, Esc quits.")
+                                   "light; space toggles the light's rotation, F frames, S screenshot, R records "
+                                   "a video (press again to stop), H hides the panel, Esc quits.")
     p.add_argument("input", nargs="?", default=None, help="mesh file or scene (file or shipped name); "
                                                           "default: the built-in default scene")
     p.add_argument("--mode", default="diffuse", help="shading mode: ao, diffuse, glossy, visibility, normals, ao-only")
@@ -43,6 +44,9 @@ def add_parser(sub):
     p.add_argument("--rotation-speed", type=float, default=20.0, help="light rotation speed, degrees per second")
     p.add_argument("--frames", type=int, default=None, help="render this many frames (after the bake) and exit")
     p.add_argument("--screenshot", default=None, help="with --frames: save the last frame, with its UI, as PNG")
+    p.add_argument("--record-dir", default=".", metavar="DIR",
+                   help="folder for recordings (R key), named sdprt-DATE-TIME.mp4 (default: the current folder)")
+    p.add_argument("--record-fps", type=float, default=30.0, help="frame rate of recordings (default 30)")
     p.add_argument("--no-cache", action="store_true", help="do not read or write the bake cache")
     return p
 
@@ -58,8 +62,13 @@ def run(args) -> int:
     if args.frames is not None and args.frames < 1:
         raise UserError("--frames must be at least 1")
     size = parse_size(args.size)
+    if not Path(args.record_dir).is_dir():
+        raise UserError(f"--record-dir {args.record_dir}: not a folder")
+    if not (math.isfinite(args.record_fps) and args.record_fps > 0):
+        raise UserError(f"--record-fps {args.record_fps}: must be a positive number")
     v = Viewer(args.input, size=size, mode=args.mode, env=args.env, t=args.t, backend=args.backend,
-               max_distance=args.max_distance, rotation_speed=args.rotation_speed, use_cache=not args.no_cache)
+               max_distance=args.max_distance, rotation_speed=args.rotation_speed, use_cache=not args.no_cache,
+               record_dir=args.record_dir, record_fps=args.record_fps)
     try:
         v.loop(frames=args.frames, screenshot=args.screenshot)
     finally:
@@ -90,7 +99,7 @@ def _open_window(size, title):
 
 class Viewer:
     def __init__(self, spec=None, size=(1280, 720), mode="diffuse", env=None, t=21, backend="cpu",
-                 max_distance=math.inf, rotation_speed=20.0, use_cache=True):
+                 max_distance=math.inf, rotation_speed=20.0, use_cache=True, record_dir=".", record_fps=30.0):
         import glfw
 
         from .render.engine import WindowTarget, window_context
@@ -125,6 +134,12 @@ class Viewer:
         self.bake_error = None
         self.baking = False
         self._rate_mrays = 3.0
+        self.record_dir = Path(record_dir)
+        self.record_fps = float(record_fps)
+        self.recording = None  # a video.LiveRecording while R is on
+        self.recorded: list[str] = []
+        self.record_message = ""
+        self._rec_target = None
         self._install_input()
         self._init_imgui()
         self.start_bake()
@@ -165,6 +180,8 @@ class Viewer:
             self.frame_model()
         elif key == g.KEY_S:
             self.screenshot_requests.append(self._screenshot_name())
+        elif key == g.KEY_R:
+            self.toggle_recording()
 
     def on_mouse_button(self, win, button, action, mods):
         g = self.glfw
@@ -205,6 +222,88 @@ class Viewer:
 
     def _screenshot_name(self) -> str:
         return time.strftime("sdprt-%Y%m%d-%H%M%S.png")
+
+    # --- recording -------------------------------------------------------------------------
+
+    def _recording_name(self) -> Path:
+        stem = time.strftime("sdprt-%Y%m%d-%H%M%S")
+        path, k = self.record_dir / f"{stem}.mp4", 2
+        while path.exists():
+            path, k = self.record_dir / f"{stem}-{k}.mp4", k + 1
+        return path
+
+    def toggle_recording(self):
+        if self.recording is None:
+            self.start_recording()
+        else:
+            self.stop_recording()
+
+    def start_recording(self, path=None):
+        from .video import LiveRecording
+
+        if self.recording is not None:
+            return
+        w, h = self.target.size
+        if w < 2 or h < 2:
+            self.record_message = "cannot record a minimized window"
+            return
+        try:
+            self.recording = LiveRecording(self.ctx, path or self._recording_name(), (w, h), fps=self.record_fps)
+        except (OSError, ValueError) as e:
+            self.record_message = f"cannot record: {e}"
+            return
+        self.record_message = f"recording {self.recording.path}"
+
+    def stop_recording(self):
+        rec, self.recording = self.recording, None
+        if rec is None:
+            return None
+        try:
+            path = rec.stop()
+        except Exception as e:
+            self.record_message = f"recording failed: {e}; removed {rec.path}"
+            return None
+        if path is None:
+            self.record_message = "recording stopped before its first frame: nothing written"
+            return None
+        self.recorded.append(str(path))
+        self.record_message = f"saved {path} ({rec.writer.frames} frames, {rec.size[0]}x{rec.size[1]})"
+        return path
+
+    def _capture(self):
+        """Hand the frame just drawn (without the panel) to the recording. The video keeps the
+        size the window had when it started: a larger window is cropped to its lower-left part,
+        a smaller one gets the view drawn again off screen at the recorded size."""
+        rec = self.recording
+        w, h = rec.size
+        fbo = self.target.fbo
+        if self.target.size[0] < w or self.target.size[1] < h:
+            if self._rec_target is None or self._rec_target.size != (w, h):
+                if self._rec_target is not None:
+                    self._rec_target.release()
+                self._rec_target = self.session.offscreen((w, h))
+            self.renderer.render(self.camera, self._rec_target)
+            fbo = self._rec_target.fbo
+            self.target.fbo.use()
+        try:
+            rec.capture(fbo, time.perf_counter())
+        except Exception as e:  # e.g. the disk is full: stop, keep the window running
+            self.recording = None
+            rec.abort()
+            self.record_message = f"recording failed: {e}; removed {rec.path}"
+
+    def _rec_indicator(self):
+        imgui = self._imgui
+        rec = self.recording
+        secs = int(rec.elapsed(time.perf_counter()))
+        text = f"REC {secs // 60:02d}:{secs % 60:02d}"
+        dl = imgui.get_foreground_draw_list()
+        w = imgui.get_io().display_size.x
+        red = imgui.IM_COL32(235, 30, 30, 255)
+        x = w - 120
+        dl.add_rect_filled(imgui.ImVec2(x - 14, 8), imgui.ImVec2(w - 8, 38), imgui.IM_COL32(0, 0, 0, 160), 6.0)
+        dl.add_circle_filled(imgui.ImVec2(x, 23), 7.0, red)
+        dl.add_text(imgui.ImVec2(x + 14, 15), red, text)
 
     # --- baking ----------------------------------------------------------------------------
 
@@ -322,8 +421,19 @@ class Viewer:
             rate = s.mrays_per_second
             how = "from cache" if s.bake_from_cache else (f"{rate:.1f} Mrays/s" if rate else "")
             imgui.text(f"last bake: {1000 * s.bake_seconds:.0f} ms {how}")
+        imgui.separator()
+        if self.recording is not None:
+            secs = int(self.recording.elapsed(time.perf_counter()))
+            imgui.text_colored(imgui.ImVec4(1, 0.15, 0.15, 1), f"REC {secs // 60:02d}:{secs % 60:02d}")
+            imgui.same_line()
+            if imgui.button("stop recording (R)"):
+                self.stop_recording()
+        elif imgui.button("record video (R)"):
+            self.start_recording()
+        if self.record_message:
+            imgui.text_wrapped(self.record_message)
         imgui.text_disabled("drag: orbit  right: pan  wheel: zoom  shift-drag: light")
-        imgui.text_disabled("space: rotate  F: frame  S: shot  H: hide  Esc: quit")
+        imgui.text_disabled("space: rotate  F: frame  S: shot  R: record  H: hide  Esc: quit")
         imgui.end()
 
     # --- loop ------------------------------------------------------------------------------
@@ -338,12 +448,17 @@ class Viewer:
             return  # minimized
         self.target.fbo = self.ctx.detect_framebuffer()
         self.renderer.render(self.camera, self.target)
-        if self.show_ui:
+        if self.recording is not None:
+            self._capture()
+        if self.show_ui or self.recording is not None:
             imgui = self._imgui
             imgui.backends.opengl3_new_frame()
             imgui.backends.glfw_new_frame()
             imgui.new_frame()
-            self._panel()
+            if self.show_ui:
+                self._panel()
+            if self.recording is not None:
+                self._rec_indicator()
             imgui.render()
             imgui.backends.opengl3_render_draw_data(imgui.get_draw_data())
         for path in self.screenshot_requests:
@@ -379,6 +494,12 @@ class Viewer:
 
     def close(self):
         g = self.glfw
+        if self.recording is not None:
+            self.stop_recording()
+            print(self.record_message)
+        if self._rec_target is not None:
+            self._rec_target.release()
+            self._rec_target = None
         if self._bake_thread is not None and self._bake_thread.is_alive():
             self._bake_thread.join(timeout=60)
         if self._imgui is not None:
