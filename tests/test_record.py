@@ -292,3 +292,33 @@ def test_viewer_records_the_live_view(tmp_path):
     ui = np.asarray(Image.open(shot).convert("RGB"))
     assert red(ui[:45, -135:]) > 20
     assert all(red(f[:45, -135:]) == 0 for f in frames)
+
+
+def test_real_sigint_exits_130_with_a_playable_file(tmp_path):
+    """A real Ctrl-C (SIGINT) to a running `sdprt record`: exit 130, one line saying how many
+    frames were kept, and those frames decode."""
+    import os
+    import re
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    app = str(Path(__file__).resolve().parents[1] / "app")
+    env = dict(os.environ, PYTHONPATH=app)
+    out = tmp_path / "long.mp4"
+    p = subprocess.Popen([sys.executable, "-m", "sdprt", "record", "--out", str(out), "--seconds", "600", *SMALL],
+                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not any(f.name.endswith(".partial") for f in tmp_path.iterdir()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)  # let some frames through
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    m = re.search(r"interrupted: wrote (\d+) of 14400 frames to", err)
+    assert m, err
+    _, frames = decode(out)
+    assert len(frames) == int(m.group(1)) > 0
+    assert leftovers(tmp_path) == []
