@@ -5,6 +5,7 @@
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
+#include <nanobind/stl/function.h>
 
 #include <cmath>
 #include <string>
@@ -176,6 +177,62 @@ NB_MODULE(_core, m) {
     d["device"] = ci.device;
     return d;
   });
+  m.def("cuda_bake",
+        [](In<float, 3> vertices, In<int32_t, 3> faces, In<float, 3> pos, In<double, 3> nrm, In<double, 3> dirs,
+           Bits bits, float tmax, float scale, float cell_size, int64_t launch_receivers, nb::object progress) {
+          CudaBakeInput in;
+          const int64_t nv = (int64_t)vertices.shape(0), nf = (int64_t)faces.shape(0);
+          require_finite(vertices.data(), vertices.size(), "vertices");
+          require_finite(pos.data(), pos.size(), "receiver positions");
+          require_finite(nrm.data(), nrm.size(), "receiver normals");
+          require_finite(dirs.data(), dirs.size(), "directions");
+          for (int64_t i = 0; i < 3 * nf; ++i)
+            if (faces.data()[i] < 0 || faces.data()[i] >= nv)
+              throw std::invalid_argument("faces: index out of range at face " + std::to_string(i / 3));
+          if (nrm.shape(0) != pos.shape(0)) throw std::invalid_argument("normals: expected one per receiver");
+          if (dirs.shape(0) == 0) throw std::invalid_argument("directions: empty point set");
+          const int W = words_per_vertex((int)dirs.shape(0));
+          if (bits.shape(0) != pos.shape(0) || (int)bits.shape(1) != W) throw std::invalid_argument("bits: wrong shape");
+          if (!(tmax > 0)) throw std::invalid_argument("max_distance must be positive");
+          if (!(scale > 0) || !std::isfinite(scale)) throw std::invalid_argument("offset scale must be positive and finite");
+          in.vertices = vertices.data();
+          in.n_vertices = nv;
+          in.faces = faces.data();
+          in.n_faces = nf;
+          in.pos = pos.data();
+          in.nrm = nrm.data();
+          in.n_recv = (int64_t)pos.shape(0);
+          in.dirs = dirs.data();
+          in.n_dirs = (int)dirs.shape(0);
+          in.tmax = tmax;
+          in.scale = scale;
+          in.cell_size = cell_size;
+          in.launch_receivers = launch_receivers;
+          std::function<void(int64_t, int64_t)> cb;
+          if (!progress.is_none())
+            cb = [&progress](int64_t done, int64_t total) {
+              nb::gil_scoped_acquire acq;
+              progress(done, total);
+            };
+          CudaBakeStats s;
+          {
+            nb::gil_scoped_release release;
+            s = cuda_bake(in, bits.data(), cb);
+          }
+          nb::dict d;
+          d["rays_traced"] = s.rays_traced;
+          d["rays_skipped_hemisphere"] = s.rays_skipped_hemisphere;
+          d["occupied_cells"] = s.occupied_cells;
+          d["grid_entries"] = s.grid_entries;
+          d["cell_size"] = s.cell_size;
+          d["seconds_build"] = s.ms_build / 1e3;
+          d["seconds_trace"] = s.ms_trace / 1e3;
+          d["launches"] = s.launches;
+          d["device"] = s.device;
+          return d;
+        },
+        "vertices"_a, "faces"_a, "positions"_a, "normals"_a, "directions"_a, "bits"_a, "tmax"_a, "scale"_a,
+        "cell_size"_a = 0.f, "launch_receivers"_a = 0, "progress"_a = nb::none());
   m.def("cuda_selftest", []() { return cuda_selftest(); },
         "Run one tiny kernel that calls the shared ray/triangle test; returns its answer.");
 }

@@ -1,6 +1,8 @@
 // What the host code may ask of the CUDA backend. trace_cuda.cu implements it when nvcc is
 // found; stubs.cpp answers "not compiled" otherwise, so a CPU-only build links.
 #pragma once
+#include <cstdint>
+#include <functional>
 #include <string>
 
 namespace sdprt {
@@ -15,5 +17,38 @@ struct CudaInfo {
 CudaInfo cuda_info();
 // 1 when a kernel on the device found the hit the host finds; throws when no device can run it.
 int cuda_selftest();
+
+struct CudaBakeInput {
+  const float* vertices = nullptr;  // V x 3 float32 (recentred), the occluders
+  int64_t n_vertices = 0;
+  const int32_t* faces = nullptr;   // F x 3, validated
+  int64_t n_faces = 0;
+  const float* pos = nullptr;       // R x 3 receivers
+  const double* nrm = nullptr;      // R x 3
+  int64_t n_recv = 0;
+  const double* dirs = nullptr;     // N x 3
+  int n_dirs = 0;
+  float tmax = 0;
+  float scale = 1;
+  float cell_size = 0;              // <= 0: chosen as on the CPU
+  int64_t launch_receivers = 0;     // receivers per launch (<= 0: chosen)
+};
+
+struct CudaBakeStats {
+  uint64_t rays_traced = 0;
+  uint64_t rays_skipped_hemisphere = 0;
+  uint64_t occupied_cells = 0;
+  uint64_t grid_entries = 0;
+  float cell_size = 0;
+  double ms_build = 0;   // device time of the grid build (events)
+  double ms_trace = 0;   // device time of the trace kernels
+  int launches = 0;
+  std::string device;
+};
+
+// Builds the hash grid on the device and traces every receiver's hemisphere rays; bits R x W.
+// progress(done, total) is called between launches.
+CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
+                        const std::function<void(int64_t, int64_t)>& progress);
 
 }  // namespace sdprt

@@ -13,4 +13,8 @@ CudaInfo cuda_info() {
 
 int cuda_selftest() { throw std::runtime_error(cuda_info().reason); }
 
+CudaBakeStats cuda_bake(const CudaBakeInput&, uint32_t*, const std::function<void(int64_t, int64_t)>&) {
+  throw std::runtime_error("CUDA backend cannot run: " + cuda_info().reason);
+}
+
 }  // namespace sdprt

@@ -1,21 +1,164 @@
-// CUDA backend. Calls the same host-device code as the CPU backend (include/sdprt/).
+// CUDA backend: the hash grid built on the device, and one warp per (vertex, 32 nodes) word.
+// Every ray computes exactly what the CPU computes: the kernels call the host-device code of
+// include/sdprt (triangle_cells, cell_key/cell_hash, dda, occluded_grid, hit_any, offset) and the
+// file is compiled with -fmad=false, so the bits are those of the cpu backend.
 #include <cuda_runtime.h>
+#include <cub/cub.cuh>
 
+#include <chrono>
 #include <stdexcept>
 #include <string>
+#include <vector>
 
 #include <sdprt/trace.h>
 
+#include "../cpu/grid_cpu.h"  // auto_cell_size: the same cell size as the CPU grid
 #include "cuda_api.h"
 
 namespace sdprt {
 
 namespace {
 
+void check(cudaError_t e, const char* what) {
+  if (e != cudaSuccess) {
+    cudaGetLastError();
+    throw std::runtime_error(std::string("CUDA error in ") + what + ": " + cudaGetErrorString(e));
+  }
+}
+
+template <class T>
+struct DeviceBuffer {
+  T* p = nullptr;
+  size_t n = 0;
+  DeviceBuffer() = default;
+  explicit DeviceBuffer(size_t count) { alloc(count); }
+  void alloc(size_t count) {
+    release();
+    n = count;
+    if (count) check(cudaMalloc(&p, count * sizeof(T)), "cudaMalloc");
+  }
+  void release() {
+    if (p) cudaFree(p);
+    p = nullptr;
+    n = 0;
+  }
+  ~DeviceBuffer() { release(); }
+  DeviceBuffer(const DeviceBuffer&) = delete;
+  DeviceBuffer& operator=(const DeviceBuffer&) = delete;
+  void upload(const T* h, size_t count) {
+    alloc(count);
+    if (count) check(cudaMemcpy(p, h, count * sizeof(T), cudaMemcpyHostToDevice), "upload");
+  }
+};
+
 __global__ void selftest_kernel(int* out) {
   const RayPre r = make_ray(V3{0.2f, 0.2f, -1.f}, V3{0.f, 0.f, 1.f}, INFINITY);
   out[0] = hit_any(r, V3{0, 0, 0}, V3{1, 0, 0}, V3{0, 1, 0}) ? 1 : 0;
 }
+
+__global__ void gather_triangles(const float* v, const int32_t* f, int64_t nf, float* tri) {
+  const int64_t t = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
+  if (t >= nf) return;
+  for (int c = 0; c < 3; ++c)
+    for (int a = 0; a < 3; ++a) tri[9 * t + 3 * c + a] = v[3 * (int64_t)f[3 * t + c] + a];
+}
+
+__global__ void count_cells(GridView g, int64_t nf, int* ranges, uint32_t* counts) {
+  const int64_t t = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
+  if (t >= nf) return;
+  const float* p = g.tri + 9 * t;
+  int* r = ranges + 6 * t;
+  triangle_cells(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3);
+  counts[t] = (uint32_t)((r[3] - r[0] + 1) * (r[4] - r[1] + 1) * (r[5] - r[2] + 1));
+}
+
+__global__ void emit_pairs(const int* ranges, const uint32_t* offsets, int64_t nf, uint64_t* keys, uint32_t* tris) {
+  const int64_t t = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
+  if (t >= nf) return;
+  const int* r = ranges + 6 * t;
+  uint32_t o = offsets[t];
+  for (int z = r[2]; z <= r[5]; ++z)
+    for (int y = r[1]; y <= r[4]; ++y)
+      for (int x = r[0]; x <= r[3]; ++x) {
+        keys[o] = cell_key(x, y, z);
+        tris[o] = (uint32_t)t;
+        ++o;
+      }
+}
+
+__global__ void insert_cells(const uint64_t* unique_keys, const uint32_t* run_start, const uint32_t* run_count,
+                             int64_t n_cells, uint64_t* table, uint32_t* start, uint32_t* count, uint32_t mask) {
+  const int64_t c = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
+  if (c >= n_cells) return;
+  const uint64_t key = unique_keys[c];
+  int xyz[3];
+  key_cell(key, xyz);
+  uint32_t h = cell_hash(xyz[0], xyz[1], xyz[2]) & mask;
+  for (;;) {
+    const unsigned long long prev = atomicCAS((unsigned long long*)&table[h], (unsigned long long)kEmptyKey,
+                                              (unsigned long long)key);
+    if (prev == (unsigned long long)kEmptyKey) break;
+    h = (h + 1) & mask;
+  }
+  start[h] = run_start[c];
+  count[h] = run_count[c];
+}
+
+// One warp per (receiver, word): lane j traces node 32 w + j; the word comes from __ballot_sync.
+__global__ void trace_words(GridView g, const float* pos, const double* nrm, const double* dirs, int n_dirs,
+                            int64_t r0, int64_t r1, float tmax, float scale, uint32_t* bits,
+                            unsigned long long* traced, unsigned long long* skipped) {
+  const int W = words_per_vertex(n_dirs);
+  const int64_t warp = (blockIdx.x * (int64_t)blockDim.x + threadIdx.x) / 32;
+  const int lane = threadIdx.x & 31;
+  const int64_t r = r0 + warp / W;
+  const int w = (int)(warp % W);
+  if (r >= r1) return;  // whole warps leave together: warp-uniform
+  const int k = 32 * w + lane;
+  const double* n = nrm + 3 * r;
+  bool open = false, front = false;
+  if (k < n_dirs) {
+    const double* x = dirs + 3 * k;
+    front = in_front(n, x);
+    if (front) {
+      const V3 o = receiver_origin(pos + 3 * r, n, scale);
+      const V3 d{(float)x[0], (float)x[1], (float)x[2]};
+      TraceCounters cnt;
+      open = !occluded_grid(g, o, d, tmax, -1, cnt);
+    }
+  }
+  const uint32_t word = __ballot_sync(0xffffffffu, open);
+  const uint32_t fronts = __ballot_sync(0xffffffffu, front);
+  if (lane == 0) {
+    bits[r * W + w] = word;
+    const int valid = min(32, n_dirs - 32 * w);
+    atomicAdd(traced, (unsigned long long)__popc(fronts));
+    atomicAdd(skipped, (unsigned long long)(valid - __popc(fronts)));
+  }
+}
+
+size_t next_pow2(size_t x) {
+  size_t p = 16;
+  while (p < x) p <<= 1;
+  return p;
+}
+
+struct Events {
+  cudaEvent_t a, b;
+  Events() {
+    check(cudaEventCreate(&a), "event");
+    check(cudaEventCreate(&b), "event");
+  }
+  ~Events() {
+    cudaEventDestroy(a);
+    cudaEventDestroy(b);
+  }
+  float ms() {
+    float m = 0;
+    check(cudaEventElapsedTime(&m, a, b), "event time");
+    return m;
+  }
+};
 
 }  // namespace
 
@@ -39,14 +182,153 @@ CudaInfo cuda_info() {
 int cuda_selftest() {
   const CudaInfo info = cuda_info();
   if (!info.available) throw std::runtime_error("CUDA backend cannot run: " + info.reason);
-  int* d = nullptr;
+  DeviceBuffer<int> d(1);
   int h = -1;
-  if (cudaMalloc(&d, sizeof(int)) != cudaSuccess) throw std::runtime_error("cudaMalloc failed");
-  selftest_kernel<<<1, 1>>>(d);
-  const cudaError_t e = cudaMemcpy(&h, d, sizeof(int), cudaMemcpyDeviceToHost);
-  cudaFree(d);
-  if (e != cudaSuccess) throw std::runtime_error(std::string("CUDA selftest failed: ") + cudaGetErrorString(e));
+  selftest_kernel<<<1, 1>>>(d.p);
+  check(cudaGetLastError(), "selftest launch");
+  check(cudaMemcpy(&h, d.p, sizeof(int), cudaMemcpyDeviceToHost), "selftest");
   return h;
+}
+
+CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
+                        const std::function<void(int64_t, int64_t)>& progress) {
+  const CudaInfo info = cuda_info();
+  if (!info.available) throw std::runtime_error("CUDA backend cannot run: " + info.reason);
+  CudaBakeStats st;
+  st.device = info.device;
+  const int64_t nf = in.n_faces;
+  const int B = 256;
+  auto blocks = [&](int64_t n) { return (unsigned)((n + B - 1) / B); };
+
+  // grid parameters exactly as on the host (they do not change the bits, only the pruning)
+  V3 lo{INFINITY, INFINITY, INFINITY}, hi{-INFINITY, -INFINITY, -INFINITY};
+  for (int64_t i = 0; i < in.n_vertices; ++i) {
+    const V3 p = load_v3(in.vertices + 3 * i);
+    lo = vmin(lo, p);
+    hi = vmax(hi, p);
+  }
+  // cell size from the mesh's edges, as the CPU grid chooses it
+  std::vector<float> tri_all(9 * (size_t)nf);
+  for (int64_t t = 0; t < nf; ++t)
+    for (int c = 0; c < 3; ++c)
+      for (int a = 0; a < 3; ++a) tri_all[9 * t + 3 * c + a] = in.vertices[3 * (int64_t)in.faces[3 * t + c] + a];
+  const float cell = in.cell_size > 0 ? in.cell_size : auto_cell_size(tri_all.data(), nf, lo, hi);
+  st.cell_size = cell;
+
+  Events ev;
+  check(cudaEventRecord(ev.a), "event");
+  DeviceBuffer<float> d_v, d_tri(9 * (size_t)nf);
+  DeviceBuffer<int32_t> d_f;
+  d_v.upload(in.vertices, 3 * (size_t)in.n_vertices);
+  d_f.upload(in.faces, 3 * (size_t)nf);
+  if (nf) gather_triangles<<<blocks(nf), B>>>(d_v.p, d_f.p, nf, d_tri.p);
+
+  GridView g{};
+  g.origin = lo;
+  g.cell = cell;
+  g.inv_cell = 1.0f / cell;
+  g.tri = d_tri.p;
+  g.tri_object = nullptr;
+  g.dist = nullptr;  // the device probes the table for every cell
+  DeviceBuffer<int> d_ranges(6 * (size_t)nf);
+  DeviceBuffer<uint32_t> d_counts(nf + 1), d_offsets(nf + 1);
+  if (nf) count_cells<<<blocks(nf), B>>>(g, nf, d_ranges.p, d_counts.p);
+  check(cudaMemset(d_counts.p + nf, 0, sizeof(uint32_t)), "memset");
+  size_t tmp_bytes = 0;
+  cub::DeviceScan::ExclusiveSum(nullptr, tmp_bytes, d_counts.p, d_offsets.p, nf + 1);
+  DeviceBuffer<unsigned char> d_tmp(tmp_bytes + 1);
+  cub::DeviceScan::ExclusiveSum(d_tmp.p, tmp_bytes, d_counts.p, d_offsets.p, nf + 1);
+  uint32_t n_entries = 0;
+  check(cudaMemcpy(&n_entries, d_offsets.p + nf, sizeof(uint32_t), cudaMemcpyDeviceToHost), "entries");
+  DeviceBuffer<uint64_t> d_keys(n_entries), d_keys_sorted(n_entries);
+  DeviceBuffer<uint32_t> d_tris(n_entries), d_tris_sorted(n_entries);
+  if (nf) emit_pairs<<<blocks(nf), B>>>(d_ranges.p, d_offsets.p, nf, d_keys.p, d_tris.p);
+  tmp_bytes = 0;
+  cub::DeviceRadixSort::SortPairs(nullptr, tmp_bytes, d_keys.p, d_keys_sorted.p, d_tris.p, d_tris_sorted.p,
+                                  (int64_t)n_entries, 0, 63);
+  d_tmp.alloc(tmp_bytes + 1);
+  cub::DeviceRadixSort::SortPairs(d_tmp.p, tmp_bytes, d_keys.p, d_keys_sorted.p, d_tris.p, d_tris_sorted.p,
+                                  (int64_t)n_entries, 0, 63);
+  DeviceBuffer<uint64_t> d_unique(n_entries + 1);
+  DeviceBuffer<uint32_t> d_run_count(n_entries + 1), d_run_start(n_entries + 1);
+  DeviceBuffer<int64_t> d_n_runs(1);
+  tmp_bytes = 0;
+  cub::DeviceRunLengthEncode::Encode(nullptr, tmp_bytes, d_keys_sorted.p, d_unique.p, d_run_count.p, d_n_runs.p,
+                                     (int64_t)n_entries);
+  d_tmp.alloc(tmp_bytes + 1);
+  cub::DeviceRunLengthEncode::Encode(d_tmp.p, tmp_bytes, d_keys_sorted.p, d_unique.p, d_run_count.p, d_n_runs.p,
+                                     (int64_t)n_entries);
+  int64_t n_cells = 0;
+  check(cudaMemcpy(&n_cells, d_n_runs.p, sizeof(int64_t), cudaMemcpyDeviceToHost), "cells");
+  tmp_bytes = 0;
+  cub::DeviceScan::ExclusiveSum(nullptr, tmp_bytes, d_run_count.p, d_run_start.p, n_cells);
+  d_tmp.alloc(tmp_bytes + 1);
+  cub::DeviceScan::ExclusiveSum(d_tmp.p, tmp_bytes, d_run_count.p, d_run_start.p, n_cells);
+  const uint32_t mask = (uint32_t)(next_pow2(2 * (size_t)n_cells + 1) - 1);
+  DeviceBuffer<uint64_t> d_table((size_t)mask + 1);
+  DeviceBuffer<uint32_t> d_start((size_t)mask + 1), d_count((size_t)mask + 1);
+  check(cudaMemset(d_table.p, 0xff, sizeof(uint64_t) * ((size_t)mask + 1)), "memset");
+  check(cudaMemset(d_count.p, 0, sizeof(uint32_t) * ((size_t)mask + 1)), "memset");
+  if (n_cells)
+    insert_cells<<<blocks(n_cells), B>>>(d_unique.p, d_run_start.p, d_run_count.p, n_cells, d_table.p, d_start.p,
+                                         d_count.p, mask);
+  check(cudaGetLastError(), "grid build");
+  // box of occupied cells (from the host's ranges: the same triangle_cells the device ran)
+  {
+    std::vector<int> ranges(6 * (size_t)nf);
+    if (nf) check(cudaMemcpy(ranges.data(), d_ranges.p, sizeof(int) * ranges.size(), cudaMemcpyDeviceToHost), "ranges");
+    for (int a = 0; a < 3; ++a) g.lo[a] = INT32_MAX, g.hi[a] = INT32_MIN;
+    for (int64_t t = 0; t < nf; ++t)
+      for (int a = 0; a < 3; ++a) g.lo[a] = min(g.lo[a], ranges[6 * t + a]), g.hi[a] = max(g.hi[a], ranges[6 * t + 3 + a]);
+    if (nf == 0)
+      for (int a = 0; a < 3; ++a) g.lo[a] = 0, g.hi[a] = -1;
+  }
+  g.keys = d_table.p;
+  g.start = d_start.p;
+  g.count = d_count.p;
+  g.mask = mask;
+  g.tri_index = d_tris_sorted.p;
+  check(cudaEventRecord(ev.b), "event");
+  check(cudaEventSynchronize(ev.b), "grid build");
+  st.ms_build = ev.ms();
+  st.occupied_cells = (uint64_t)n_cells;
+  st.grid_entries = n_entries;
+
+  // trace, in bounded launches
+  const int W = words_per_vertex(in.n_dirs);
+  DeviceBuffer<float> d_pos;
+  DeviceBuffer<double> d_nrm, d_dirs;
+  d_pos.upload(in.pos, 3 * (size_t)in.n_recv);
+  d_nrm.upload(in.nrm, 3 * (size_t)in.n_recv);
+  d_dirs.upload(in.dirs, 3 * (size_t)in.n_dirs);
+  DeviceBuffer<uint32_t> d_bits((size_t)in.n_recv * W);
+  DeviceBuffer<unsigned long long> d_cnt(2);
+  check(cudaMemset(d_cnt.p, 0, 2 * sizeof(unsigned long long)), "memset");
+  // about 2^22 rays a launch keeps each launch far below any watchdog limit
+  const int64_t per_launch = in.launch_receivers > 0 ? in.launch_receivers
+                                                     : std::max<int64_t>(1, (int64_t)(1 << 22) / (32 * W));
+  double ms = 0;
+  for (int64_t r0 = 0; r0 < in.n_recv; r0 += per_launch) {
+    const int64_t r1 = std::min(in.n_recv, r0 + per_launch);
+    const int64_t threads = (r1 - r0) * W * 32;
+    check(cudaEventRecord(ev.a), "event");
+    trace_words<<<blocks(threads), B>>>(g, d_pos.p, d_nrm.p, d_dirs.p, in.n_dirs, r0, r1, in.tmax, in.scale,
+                                        d_bits.p, d_cnt.p, d_cnt.p + 1);
+    check(cudaGetLastError(), "trace launch");
+    check(cudaEventRecord(ev.b), "event");
+    check(cudaEventSynchronize(ev.b), "trace");
+    ms += ev.ms();
+    ++st.launches;
+    if (progress) progress(r1, in.n_recv);
+  }
+  st.ms_trace = ms;
+  if (in.n_recv)
+    check(cudaMemcpy(bits, d_bits.p, sizeof(uint32_t) * (size_t)in.n_recv * W, cudaMemcpyDeviceToHost), "bits");
+  unsigned long long cnt[2];
+  check(cudaMemcpy(cnt, d_cnt.p, sizeof(cnt), cudaMemcpyDeviceToHost), "counters");
+  st.rays_traced = cnt[0];
+  st.rays_skipped_hemisphere = cnt[1];
+  return st;
 }
 
 }  // namespace sdprt

@@ -1,0 +1,80 @@
+"""GPU benchmark: grid build and trace on the device, separately, in ms and Mrays/s, against the
+cpu backend on the same rays (and bit-identity checked). Run by tools/gpu-check.sh."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def subdivided(mesh, target_faces: int):
+    import trimesh
+
+    t = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    while len(t.faces) * 4 <= target_faces * 1.2:
+        t = t.subdivide()
+    from ..mesh import from_arrays
+
+    return from_arrays(t.vertices, t.faces, name=f"{mesh.name}-{len(t.faces) // 1000}k")
+
+
+def run(shared: Path, ts=(21, 50), repeat: int = 3, cpu_check: bool = True) -> list[dict]:
+    from .. import cuda_backend, designs
+    from .. import visibility as V
+    from ..mesh import load_mesh
+
+    meshes = [load_mesh(shared / "reference" / f"{n}.ply") for n in ("spot", "stanford-bunny", "buddha-100k")]
+    meshes.append(subdivided(meshes[-1], 1_600_000))
+    rows = []
+    for m in meshes:
+        for t in ts:
+            x, w = designs.load(t)
+            best = None
+            for _ in range(repeat):
+                bits, s = cuda_backend.bake(m, x, progress=False)
+                if best is None or s["seconds_build"] + s["seconds_trace"] < best[1]["seconds_build"] + best[1]["seconds_trace"]:
+                    best = (bits, s)
+            bits, s = best
+            row = {"mesh": m.name, "vertices": m.n_vertices, "faces": m.n_faces, "t": t, "N": len(x),
+                   "rays": int(s["rays_traced"]), "ms_build": 1e3 * s["seconds_build"],
+                   "ms_trace": 1e3 * s["seconds_trace"],
+                   "mrays_per_s": s["rays_traced"] / max(s["seconds_trace"], 1e-12) / 1e6,
+                   "device": s["device"], "launches": s["launches"]}
+            if cpu_check and m.n_faces <= 200_000:
+                t0 = time.perf_counter()
+                c = V.bake(m.vertices, m.faces, m.normals, x, w, backend="cpu", progress=False)
+                row["ms_cpu_total"] = 1e3 * (time.perf_counter() - t0)
+                row["bits_equal_cpu"] = bool(np.array_equal(c.bits, bits))
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    return rows
+
+
+def table(rows) -> str:
+    out = ["| mesh | F | t | rays | build ms | trace ms | Mrays/s | = cpu |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['mesh']} | {r['faces']} | {r['t']} | {r['rays']} | {r['ms_build']:.2f} | {r['ms_trace']:.2f} | "
+                   f"{r['mrays_per_s']:.0f} | {r.get('bits_equal_cpu', '-')} |")
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--shared", type=Path, required=True)
+    ap.add_argument("--json", type=Path)
+    ap.add_argument("--no-cpu", action="store_true")
+    a = ap.parse_args(argv)
+    rows = run(a.shared, cpu_check=not a.no_cpu)
+    if rows:
+        print(f"\nGPU: {rows[0]['device']}\n" + table(rows))
+    if a.json:
+        a.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,106 @@
+"""The CUDA backend: selection and refusal everywhere, identical bits where a GPU is present."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+import sdprt
+from sdprt import mesh as M
+from sdprt import visibility as V
+
+CUDA = sdprt.backends()["cuda"]
+gpu = pytest.mark.skipif(not CUDA["available"], reason=f"no usable CUDA device: {CUDA['reason']}")
+
+
+def test_cuda_entry_says_why():
+    assert set(CUDA) >= {"compiled", "available", "reason"}
+    if not CUDA["available"]:
+        assert CUDA["reason"]
+
+
+def test_cuda_refused_without_device_never_falls_back():
+    if CUDA["available"]:
+        pytest.skip("a CUDA device is present")
+    m = trimesh.creation.icosphere(1)
+    x = np.eye(3)
+    with pytest.raises(RuntimeError, match="cuda"):
+        V.bake(m.vertices, m.faces, None, x, backend="cuda")
+    # 'auto' is the explicit choice that picks what can run
+    r = V.bake(m.vertices, m.faces, None, x, backend="auto")
+    assert r.backend == "cpu"
+
+
+def test_cuda_compiled_when_nvcc_was_found():
+    import shutil
+
+    if shutil.which("nvcc") is None:
+        pytest.skip("nvcc not on PATH")
+    import sysconfig  # noqa: F401
+
+    assert CUDA["compiled"], "nvcc is on PATH but the CUDA sources were not compiled in"
+
+
+@gpu
+@pytest.mark.gpu
+def test_cuda_selftest_runs_shared_code_on_device():
+    from sdprt import _core
+
+    assert _core.cuda_selftest() == 1
+
+
+@gpu
+@pytest.mark.gpu
+@pytest.mark.parametrize("t", [5, 21])
+def test_cuda_equals_cpu_on_random_soups_and_closed_meshes(t):
+    from sdprt import designs
+
+    x, w = designs.load(t)
+    rng = np.random.default_rng(t)
+    c = rng.uniform(-1, 1, size=(400, 1, 3))
+    v = (c + rng.normal(scale=0.3, size=(400, 3, 3))).reshape(-1, 3)
+    f = np.arange(len(v)).reshape(-1, 3)
+    n = rng.normal(size=v.shape)
+    for verts, faces, normals in ((v, f, n), (trimesh.creation.icosphere(3).vertices, trimesh.creation.icosphere(3).faces, None)):
+        a = V.bake(verts, faces, normals, x, w, backend="cpu", progress=False)
+        b = V.bake(verts, faces, normals, x, w, backend="cuda", progress=False)
+        assert np.array_equal(a.bits, b.bits)
+        assert a.stats["rays_traced"] == b.stats["rays_traced"]
+
+
+@gpu
+@pytest.mark.gpu
+@pytest.mark.parametrize("name", ["spot", "stanford-bunny", "buddha-100k"])
+@pytest.mark.parametrize("t", [21, 50])
+def test_cuda_equals_cpu_on_shared_meshes(shared, name, t):
+    from sdprt import designs
+
+    x, w = designs.load(t)
+    m = M.load_mesh(shared / "reference" / f"{name}.ply")
+    a = V.bake(m.vertices, m.faces, m.normals, x, w, backend="cpu", progress=False)
+    b = V.bake(m.vertices, m.faces, m.normals, x, w, backend="cuda", progress=False)
+    assert np.array_equal(a.bits, b.bits), f"{np.count_nonzero(a.bits != b.bits)} words differ"
+
+
+@gpu
+@pytest.mark.gpu
+def test_cuda_bounded_launches_give_the_same_bits():
+    from sdprt import cuda_backend, designs
+
+    x, _ = designs.load(21)
+    m = M.from_arrays(trimesh.creation.icosphere(3).vertices, trimesh.creation.icosphere(3).faces)
+    a, s1 = cuda_backend.bake(m, x, launch_receivers=7, progress=False)
+    b, s2 = cuda_backend.bake(m, x, progress=False)
+    assert s1["launches"] > s2["launches"] and np.array_equal(a, b)
+
+
+def test_bake_cli_cuda_exit_code_without_device(tmp_path):
+    if CUDA["available"]:
+        pytest.skip("a CUDA device is present")
+    m = trimesh.creation.icosphere(1)
+    p = tmp_path / "m.obj"
+    m.export(p)
+    r = subprocess.run([sys.executable, "-m", "sdprt", "bake", str(p), "--backend", "cuda"], capture_output=True, text=True)
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "cannot run" in r.stderr
