@@ -3,6 +3,7 @@ order (no merging, no reordering), validated, with unit vertex normals."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -72,6 +73,12 @@ def area_weighted_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray
     """Vertex normals as the sum of the (area-weighted) face normals around each vertex."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
+    if len(v):
+        # Products of two coordinates under- or overflow float64 for meshes near 1e-154 or 1e154;
+        # a power-of-two rescale about the centre is exact and changes no direction.
+        c = 0.5 * (v.min(axis=0) + v.max(axis=0))
+        m = float(np.abs(v - c).max())
+        v = np.ldexp(v - c, -math.frexp(m)[1]) if 0 < m < math.inf else v
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 * area
     n = np.zeros_like(v)
     for c in range(3):

@@ -123,6 +123,16 @@ def device_coordinates(vertices, center=None) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(rel, dtype=np.float32), center
 
 
+def unit_exponent(vertices, center) -> int:
+    """k such that (vertices - center) * 2^-k has its largest magnitude in [0.5, 1). Scaling by a
+    power of two is exact in float32 and leaves every bit unchanged (the ray test, the offset and
+    the grid all scale with it), while the unit range keeps the test's products of two and three
+    coordinates clear of float32 underflow (extents below ~1e-13) and overflow (above ~1e12)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    m = float(np.abs(v - np.asarray(center, dtype=np.float64)).max()) if len(v) else 0.0
+    return math.frexp(m)[1] if m > 0 and math.isfinite(m) else 0
+
+
 def offset_scale(vertices32: np.ndarray) -> float:
     """The magnitude the ray-origin offset is relative to (cuda_ext/include/sdprt/offset.h)."""
     s = float(np.abs(vertices32).max()) if len(vertices32) else 1.0
@@ -180,11 +190,14 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
     from . import _core
     from .progress import progress_bar
 
-    v32, _ = device_coordinates(vertices)
+    v = np.asarray(vertices, dtype=np.float64)
+    center = 0.5 * (v.min(axis=0) + v.max(axis=0))
+    e2 = unit_exponent(v, center)
+    v32, _ = device_coordinates(np.ldexp(v - center, -e2), np.zeros(3))
     f32 = np.ascontiguousarray(faces, dtype=np.int32)
     x = np.ascontiguousarray(points, dtype=np.float64)
     t0 = time.perf_counter()
-    grid = _core.Grid(v32, f32, None, float(cell_size), int(threads))
+    grid = _core.Grid(v32, f32, None, math.ldexp(float(cell_size), -e2), int(threads))
     t1 = time.perf_counter()
     scale = offset_scale(v32)
     if receivers is None:
@@ -196,7 +209,7 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
         nrm = np.ascontiguousarray(np.asarray(normals, dtype=np.float64)[idx])
     n_recv = len(pos)
     bits = np.zeros((n_recv, words_per_vertex(len(x))), dtype=np.uint32)
-    tmax = float(max_distance) if math.isfinite(max_distance) else math.inf
+    tmax = math.ldexp(float(max_distance), -e2) if math.isfinite(max_distance) else math.inf
     totals: dict = {}
     chunk = max(256, n_recv // 200)
     with progress_bar(f"tracing ({method})", n_recv, enabled=progress is not False) as update:
@@ -208,5 +221,5 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
             update(r1)
     t2 = time.perf_counter()
     totals.update(seconds_build=(t1 - t0) if method == "grid" else 0.0, seconds_trace=t2 - t1,
-                  cell_size=grid.cell_size, occupied_cells=grid.occupied_cells, grid_entries=grid.entries)
+                  cell_size=math.ldexp(grid.cell_size, e2), occupied_cells=grid.occupied_cells, grid_entries=grid.entries)
     return bits, totals
