@@ -4,6 +4,9 @@
 //   diffuse: (4a/N) sum_k lambda_k L_k V_p(x_k) (n.x_k)_+
 //   glossy:  + k_s (4 pi/N) sum_k lambda_k L_k V_p(x_k) ((s+2)/2pi) (r.x_k)_+^s (n.x_k)_+
 // nodes[k].w holds lambda_k / N (= the normalized weight w_k), so (4/N) lambda_k = 4 w_k.
+// Objects: vertex v belongs to object o = obj[v], whose bit k means the world direction R_o x_k
+// (the nodes ride with a moving object); nodes and light hold one block of n_nodes per object:
+// nodes[o N + k].xyz = R_o x_k, Lk[o N + k] = L(R_env^-1 R_o x_k).
 layout(local_size_x = 64) in;
 
 layout(std430, binding = 0) readonly buffer Positions { vec4 pos[]; };
@@ -13,6 +16,7 @@ layout(std430, binding = 3) readonly buffer Bits { uint bits[]; };      // words
 layout(std430, binding = 4) readonly buffer Nodes { vec4 nodes[]; };    // x_k, w_k
 layout(std430, binding = 5) readonly buffer Light { vec4 Lk[]; };       // prefiltered L(R^-1 x_k)
 layout(std430, binding = 6) writeonly buffer Radiance { vec4 radiance[]; };
+layout(std430, binding = 7) readonly buffer Objects { uint obj[]; };     // object of each vertex
 
 uniform int n_vertices;
 uniform int n_nodes;
@@ -54,15 +58,17 @@ void main() {
     vec3 diffuse = vec3(0.0), glossy = vec3(0.0);
     bool want_light = mode == 1 || mode == 2;
     bool want_gloss = mode == 2 && m.w > 0.0;
+    uint base = obj[v] * uint(n_nodes);
     for (int k = 0; k < n_nodes; ++k) {
-        vec3 x = nodes[k].xyz;
-        float c = dot(n, x);
+        vec4 node = nodes[base + uint(k)];
+        float c = dot(n, node.xyz);
         if (c <= 0.0 || !visible(v, k)) continue;
-        float wc = nodes[k].w * c;
+        float wc = node.w * c;
         ao += wc;
         if (want_light) {
-            diffuse += wc * Lk[k].rgb;
-            if (want_gloss) glossy += wc * Lk[k].rgb * pow(max(dot(r, x), 0.0), shininess);
+            vec3 L = Lk[base + uint(k)].rgb;
+            diffuse += wc * L;
+            if (want_gloss) glossy += wc * L * pow(max(dot(r, node.xyz), 0.0), shininess);
         }
     }
     ao *= 4.0;

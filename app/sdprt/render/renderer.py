@@ -2,8 +2,14 @@
 mesh and a tone-mapping pass. Works on any moderngl context (EGL headless or a GLFW window).
 
 Per-vertex radiance is recomputed only when something it depends on changed (the lighting, the
-visibility, the mode, the material or, for glossy, the eye); `radiance_updates` counts the
-recomputations so that tests can check that a still frame costs none."""
+visibility, the geometry, the mode, the material or, for glossy, the eye); `radiance_updates` counts
+the recomputations so that tests can check that a still frame costs none.
+
+Moving scenes (sdprt.dynamic): the stage is split into objects (vertex ranges). Bit k of object o
+refers to the world direction R_o x_k (its nodes ride with it), so each object gets its own node
+directions R_o x_k and its own light L_k^(o) = L(R_env^-1 R_o x_k). Geometry is rewritten in place
+each frame (`set_geometry`) and only the changed visibility words are uploaded (`update_bits`);
+`words_uploaded` counts every visibility word sent to the GPU."""
 
 from __future__ import annotations
 
@@ -49,7 +55,13 @@ class Renderer:
         self.yaw = 0.0
         self.tilt = 0.0
         self._rotation = np.eye(3)
-        self._versions = {"stage": 0, "vis": 0, "env": 0}
+        self._versions = {"stage": 0, "geom": 0, "vis": 0, "env": 0, "objects": 0}
+        self._offsets = np.zeros(2, np.int64)
+        self._obj_rot = np.eye(3)[None].copy()
+        self._obj_light: list = [None]  # per object: (key, (N, 3) light)
+        self.words_uploaded = 0  # visibility words sent to the GPU, all uploads together
+        self.bit_writes = 0  # buffer writes those took (one per contiguous run)
+        self.geometry_uploads = 0
         self._computed_key = None
         self._size = None
         self._lk = None
@@ -68,7 +80,7 @@ class Renderer:
 
     def set_stage(self, stage):
         """Geometry and materials (a render.stage.Stage). Clears the visibility until set again."""
-        for name in ("pos", "nrm", "mat", "out", "index"):
+        for name in ("pos", "nrm", "mat", "out", "index", "obj"):
             if name in self._bufs:
                 self._bufs.pop(name).release()
         self.stage = stage
@@ -82,14 +94,97 @@ class Renderer:
             self._mesh_vao.release()
         self._mesh_vao = ctx.vertex_array(self._mesh_prog, [], index_buffer=self._bufs["index"], index_element_size=4)
         self._versions["stage"] += 1
+        self.set_objects(getattr(stage, "object_offsets", None))
+
+    def set_objects(self, offsets=None):
+        """Split the stage into objects: vertex ranges [offsets[o], offsets[o+1]) (None: one
+        object). Each object's node rotation starts at the identity. Clears the visibility."""
+        V = self.stage.n_vertices
+        off = np.array([0, V] if offsets is None else offsets, dtype=np.int64)
+        if off.ndim != 1 or len(off) < 2 or off[0] != 0 or off[-1] != V or np.any(np.diff(off) < 0):
+            raise ValueError(f"object offsets must rise from 0 to the stage's {V} vertices, got {off.tolist()}")
+        self._offsets = off
+        n_obj = len(off) - 1
+        ids = np.repeat(np.arange(n_obj, dtype=np.uint32), np.diff(off))
+        if "obj" in self._bufs:
+            self._bufs.pop("obj").release()
+        self._bufs["obj"] = self.ctx.buffer(ids.tobytes())
+        self._obj_rot = np.repeat(np.eye(3)[None], n_obj, axis=0)
+        self._obj_light = [None] * n_obj
+        self._upload_nodes()
         self.clear_visibility()
+
+    @property
+    def n_objects(self) -> int:
+        return len(self._offsets) - 1
+
+    @property
+    def object_offsets(self) -> np.ndarray:
+        return self._offsets.copy()
+
+    def object_rotations(self) -> np.ndarray:
+        return self._obj_rot.copy()
+
+    def set_object_rotations(self, rotations) -> bool:
+        """R_o of every object (n_objects, 3, 3): bit k of object o is the world direction R_o x_k.
+        True if any changed."""
+        R = np.asarray(rotations, dtype=np.float64)
+        if R.shape != (self.n_objects, 3, 3):
+            raise ValueError(f"object rotations must have shape ({self.n_objects}, 3, 3), got {R.shape}")
+        if np.array_equal(R, self._obj_rot):
+            return False
+        err = np.abs(np.einsum("oij,okj->oik", R, R) - np.eye(3)).max()
+        if not np.isfinite(err) or err > 1e-6:
+            raise ValueError("object rotations must be 3x3 rotation matrices")
+        self._obj_rot = R.copy()
+        self._upload_nodes()
+        self._versions["objects"] += 1
+        return True
+
+    def world_directions(self) -> np.ndarray:
+        """(n_objects, N, 3): the world direction R_o x_k of each object's bit k."""
+        return np.einsum("oij,kj->oki", self._obj_rot, self.points)
+
+    def _upload_nodes(self):
+        if self.points is None or self.stage is None:
+            return
+        dirs = self.world_directions().reshape(-1, 3)
+        data = _vec4(dirs, np.tile(self.weights, self.n_objects)).tobytes()
+        buf = self._bufs.get("nodes")
+        if buf is not None and buf.size == len(data):
+            buf.write(data)
+        else:
+            if buf is not None:
+                self._bufs.pop("nodes").release()
+            self._bufs["nodes"] = self.ctx.buffer(data)
+
+    def set_geometry(self, vertices, normals) -> bool:
+        """Rewrite the stage's vertex positions and normals in place (moving or deforming objects);
+        True if they changed."""
+        st = self.stage
+        v = np.asarray(vertices, dtype=np.float64)
+        n = np.asarray(normals, dtype=np.float64)
+        if v.shape != st.vertices.shape or n.shape != st.normals.shape:
+            raise ValueError(f"geometry must be ({st.n_vertices}, 3) positions and normals, got {v.shape} and {n.shape}")
+        if not (np.isfinite(v).all() and np.isfinite(n).all()):
+            raise ValueError("geometry has NaN or infinite coordinates")
+        if np.array_equal(v, st.vertices) and np.array_equal(n, st.normals):
+            return False
+        self._bufs["pos"].write(_vec4(v, 1.0).tobytes())
+        self._bufs["nrm"].write(_vec4(n).tobytes())
+        st.vertices, st.normals = v.copy(), n.copy()
+        self._versions["geom"] += 1
+        self.geometry_uploads += 1
+        return True
 
     def clear_visibility(self):
         """Show the model unoccluded (every bit with n.x > 0 set) until real bits arrive."""
         if self.stage is None or self.points is None:
             self._has_bits = False
             return
-        cos = self.stage.normals @ self.points.T > 0
+        dirs = self.world_directions()
+        obj = np.repeat(np.arange(self.n_objects), np.diff(self._offsets))
+        cos = np.einsum("vi,vki->vk", self.stage.normals, dirs[obj]) > 0
         from ..visibility import pack_bits
 
         self._upload_bits(pack_bits(cos))
@@ -99,10 +194,9 @@ class Renderer:
         pts = np.asarray(points, dtype=np.float64)
         w = np.full(len(pts), 1.0 / len(pts)) if weights is None else np.asarray(weights, dtype=np.float64)
         self.points, self.weights = pts, w
-        if "nodes" in self._bufs:
-            self._bufs.pop("nodes").release()
-        self._bufs["nodes"] = self.ctx.buffer(_vec4(pts, w).tobytes())
+        self._upload_nodes()
         self._lk = None
+        self._obj_light = [None] * self.n_objects
         self._versions["env"] += 1
 
     def set_visibility(self, result):
@@ -117,21 +211,56 @@ class Renderer:
         self._upload_bits(bits)
         self._has_bits = True
 
+    def set_bits(self, bits):
+        """All visibility words at once, for the current stage and point set."""
+        bits = np.ascontiguousarray(bits, dtype=np.uint32)
+        if bits.ndim != 2 or bits.shape[0] != self.stage.n_vertices:
+            raise ValueError(f"visibility has shape {bits.shape}, the stage {self.stage.n_vertices} vertices")
+        self._upload_bits(bits)
+        self._has_bits = True
+
     def _upload_bits(self, bits: np.ndarray):
         words = (len(self.points) + 31) // 32
         if bits.shape[1] != words:
             raise ValueError(f"visibility has {bits.shape[1]} words per vertex, {len(self.points)} nodes need {words}")
-        if "bits" in self._bufs:
-            self._bufs.pop("bits").release()
-        self._bufs["bits"] = self.ctx.buffer(np.ascontiguousarray(bits, dtype=np.uint32).tobytes())
+        data = np.ascontiguousarray(bits, dtype=np.uint32).tobytes()
+        buf = self._bufs.get("bits")
+        if buf is not None and buf.size == len(data):
+            buf.write(data)
+        else:
+            if buf is not None:
+                self._bufs.pop("bits").release()
+            self._bufs["bits"] = self.ctx.buffer(data)
+        self.words_uploaded += bits.size
+        self.bit_writes += 1
         self._versions["vis"] += 1
 
-    def update_bits(self, words_flat_index: np.ndarray, values: np.ndarray):
-        """Overwrite some visibility words in place (incremental updates)."""
+    def update_bits(self, words_flat_index, values) -> int:
+        """Overwrite some visibility words in place (incremental updates): word i of the flat
+        (V * words) array gets values[j] for i = words_flat_index[j]. Contiguous runs go up in
+        one write each. Returns the number of words uploaded (nothing happens for none)."""
+        idx = np.asarray(words_flat_index, dtype=np.int64).ravel()
+        vals = np.asarray(values, dtype=np.uint32).ravel()
+        if len(idx) != len(vals):
+            raise ValueError(f"update_bits: {len(idx)} word indices but {len(vals)} values")
+        if len(idx) == 0:
+            return 0
+        total = self.stage.n_vertices * ((len(self.points) + 31) // 32)
+        if idx.min() < 0 or idx.max() >= total:
+            raise ValueError(f"update_bits: word index out of range 0..{total - 1}")
+        order = np.argsort(idx, kind="stable")
+        idx, vals = idx[order], vals[order]
+        if np.any(np.diff(idx) == 0):
+            raise ValueError("update_bits: a word index appears twice")
+        starts = np.r_[0, np.flatnonzero(np.diff(idx) != 1) + 1]
+        ends = np.r_[starts[1:], len(idx)]
         buf = self._bufs["bits"]
-        for i, val in zip(np.asarray(words_flat_index), np.asarray(values, dtype=np.uint32)):
-            buf.write(np.uint32(val).tobytes(), offset=4 * int(i))
+        for a, b in zip(starts, ends):
+            buf.write(vals[a:b].tobytes(), offset=4 * int(idx[a]))
+        self.words_uploaded += len(idx)
+        self.bit_writes += len(starts)
         self._versions["vis"] += 1
+        return len(idx)
 
     def set_environment(self, env):
         self.env = env
@@ -169,9 +298,26 @@ class Renderer:
     # --- radiance ------------------------------------------------------------------------
 
     def light_at_nodes(self) -> np.ndarray:
+        """L(R_env^-1 x_k) at the design itself (an object whose nodes are not rotated): (N, 3)."""
         if self._lk is None:
             self._lk = lighting.sample_at_nodes(self.env, self.points, self.rotation)
         return self._lk
+
+    def object_lights(self) -> np.ndarray:
+        """(n_objects, N, 3): L_k^(o) = L(R_env^-1 R_o x_k). sample_at_nodes(env, x, R) gives
+        L(R^-1 x_k), so object o samples with R = R_o^T R_env; an object's light is cached until
+        its rotation or the environment's changes."""
+        out = []
+        for o in range(self.n_objects):
+            Ro = self._obj_rot[o]
+            key = (self._rotation.tobytes(), Ro.tobytes())
+            cached = self._obj_light[o]
+            if cached is None or cached[0] != key:
+                lk = (self.light_at_nodes() if np.array_equal(Ro, np.eye(3))
+                      else lighting.sample_at_nodes(self.env, self.points, Ro.T @ self._rotation))
+                cached = self._obj_light[o] = (key, lk)
+            out.append(cached[1])
+        return np.stack(out)
 
     def _key(self, eye):
         return (self.mode, self.debug_node if self.mode == "visibility" else None,
@@ -189,16 +335,18 @@ class Renderer:
             return False
         if self.mode not in _MODE_ID:
             raise ValueError(f"unknown shading mode {self.mode!r}; expected one of {', '.join(MODES)}")
-        lk = self.light_at_nodes()
+        lk = self.object_lights().reshape(-1, 3)
         if "light" in self._bufs and self._bufs["light"].size == 16 * len(lk):
             self._bufs["light"].write(_vec4(lk).tobytes())
         else:
-            self._bufs.pop("light", None)
+            old = self._bufs.pop("light", None)
+            if old is not None:
+                old.release()
             self._bufs["light"] = self.ctx.buffer(_vec4(lk).tobytes())
         if self._sh is None:
             self._sh = self.env.sh9(self.rotation)
         cs = self._compute
-        for i, name in enumerate(("pos", "nrm", "mat", "bits", "nodes", "light", "out")):
+        for i, name in enumerate(("pos", "nrm", "mat", "bits", "nodes", "light", "out", "obj")):
             self._bufs[name].bind_to_storage_buffer(i)
         cs["n_vertices"] = self.stage.n_vertices
         cs["n_nodes"] = len(self.points)

@@ -1,6 +1,7 @@
 """What `render`, `view` (and a recorder) share: the input (a mesh file, or a scene by file or name)
 turned into a stage, a point set, an environment and a camera, the (cached) bake, and a Renderer
-on a given context."""
+on a given context. A scene with animation is baked by sdprt.dynamic (render.playback) instead of
+the cache, so that `update_scene(t)` can move it with exact, incrementally updated visibility."""
 
 from __future__ import annotations
 
@@ -67,6 +68,8 @@ class RenderSession:
         self.max_distance = float(max_distance)
         self.use_cache = use_cache
         self.scene = None
+        self.playback = None  # render.playback.Playback of an animated scene, once baked
+        self.anim_t = 0.0  # the time an animated scene is baked at
         self.scene_camera = None
         self.env_rotation = None
         self.stage, env_obj = self._load(self.spec, plane)
@@ -114,6 +117,7 @@ class RenderSession:
         v = np.concatenate(verts)
         st = build_stage(v, np.concatenate(faces), np.concatenate(normals), plane=False, name=sc.name)
         st.material = np.concatenate(mats)
+        st.object_offsets = np.cumsum([0] + [ob.n_vertices for ob in sc.objects])
         # frame what is not a ground plane: the objects smaller than the largest
         sizes = [np.ptp(x, axis=0).max() for x in verts]
         keep = [x for x, s in zip(verts, sizes) if s < max(sizes)] or verts
@@ -129,6 +133,15 @@ class RenderSession:
 
     # --- baking ----------------------------------------------------------------------------
 
+    @property
+    def animated(self) -> bool:
+        """A scene whose objects move or deform (its visibility changes over time)."""
+        return self.scene is not None and not self.scene.is_static
+
+    @property
+    def duration(self) -> float:
+        return float(self.scene.duration) if self.scene is not None else 0.0
+
     def expected_rays(self) -> int:
         return int(self.stage.n_vertices * len(self.points) / 2)
 
@@ -140,6 +153,8 @@ class RenderSession:
 
     def compute_bake(self, progress=None):
         """The bake alone, without touching OpenGL (safe on a worker thread)."""
+        if self.animated:
+            return self._compute_dynamic()
         from ..cache import cached_bake
 
         t0 = time.perf_counter()
@@ -151,9 +166,37 @@ class RenderSession:
         self.bake_stats = dict(res.stats)
         return res
 
+    def _compute_dynamic(self):
+        from .playback import Playback
+
+        t0 = time.perf_counter()
+        md = None if math.isinf(self.max_distance) else self.max_distance
+        pb = Playback(self.scene, self.points, self.weights, md)
+        snap = pb.compute(self.anim_t)
+        self.bake_seconds = time.perf_counter() - t0
+        self.bake_from_cache = False
+        c = snap.report.counters
+        self.bake_stats = {"rays_traced": snap.report.rays_traced, "seconds_trace": snap.report.seconds,
+                           "rays_skipped_hemisphere": int(c["rays_skipped_hemisphere"])}
+        return snap
+
     def apply_bake(self, res):
+        from .playback import Snapshot
+
+        if isinstance(res, Snapshot):
+            self.playback = res.owner
+            self.result = None
+            self.playback.apply(res, self.renderer)
+            return
         self.result = res
         self.renderer.set_visibility(res)
+
+    def update_scene(self, t: float):
+        """Move an animated scene to time t, synchronously (deterministic: a recorder's hook).
+        Returns the Snapshot applied, or None for an input that does not move."""
+        if self.playback is None:
+            return None
+        return self.playback.update(t, self.renderer)
 
     @property
     def mrays_per_second(self) -> float | None:

@@ -26,6 +26,7 @@ class Stage:
     plane_center: np.ndarray | None = None
     plane_half_size: float = 0.0
     name: str = "model"
+    object_offsets: np.ndarray | None = None  # vertex ranges of a scene's objects, in scene order
 
     @property
     def n_vertices(self) -> int:
