@@ -261,6 +261,8 @@ def run(args) -> int:
     print(f"wrote {path} ({n} frames, {size[0]}x{size[1]} at {args.fps:g} fps, {kind}, {args.mode}, "
           f"camera {rec.camera_kind}; bake {how}, frames {t2 - t1:.2f} s = {n / max(t2 - t1, 1e-9):.1f} fps, "
           f"total {t2 - t0:.2f} s)")
+    if s.playback is not None:
+        print(s.playback.summary())
     return 0
 
 
@@ -271,6 +273,7 @@ def _partial_line(what: str, frames: int, total: int, path) -> str:
 
 
 def _dynamic_hook(session):
-    """The per-frame scene update, once scene animation (sdprt.dynamic) exists; None for now,
-    which leaves the objects as baked at t = 0."""
-    return None
+    """The per-frame scene update of an animated scene: a synchronous, exact visibility step to
+    the frame's time (never a background thread, so frames do not depend on timing); None for an
+    input that does not move."""
+    return session.update_scene if session.animated else None

@@ -5,7 +5,11 @@ Mouse: left drag orbits, right or middle drag pans, wheel zooms, shift + left dr
 Keys: space starts/stops the light's rotation, F frames the model, S saves a screenshot, R starts
 and stops recording a video of the view (H.264/MP4, the panel left out, a red REC mm:ss shown),
 H hides the panel, Esc quits. Baking runs on a worker thread (the core releases the GIL), so the window
-keeps drawing while it works."""
+keeps drawing while it works.
+
+An animated scene plays with live visibility: P plays and pauses, Left/Right step one frame, the
+panel's time slider scrubs; each visibility step runs on a worker (render.player) and the panel
+shows its rays and milliseconds against a full bake's."""
 
 from __future__ import annotations
 
@@ -32,7 +36,9 @@ def add_parser(sub):
                        description="Interactive viewer: AO and SDPRT shading under a rotating environment. "
                                    "Left drag orbits, right/middle drag pans, wheel zooms, shift+drag turns the "
                                    "light; space toggles the light's rotation, F frames, S screenshot, R records "
-                                   "a video (press again to stop), H hides the panel, Esc quits.")
+                                   "a video (press again to stop), H hides the panel, Esc quits. An animated "
+                                   "scene plays with live visibility: P plays/pauses, Left/Right step a frame, "
+                                   "the panel's slider scrubs.")
     p.add_argument("input", nargs="?", default=None, help="mesh file or scene (file or shipped name); "
                                                           "default: the built-in default scene")
     p.add_argument("--mode", default="diffuse", help="shading mode: ao, diffuse, glossy, visibility, normals, ao-only")
@@ -42,6 +48,8 @@ def add_parser(sub):
     p.add_argument("--max-distance", type=float, default=math.inf, help="AO ray length (default unbounded)")
     p.add_argument("--size", default="1280x720", help="window size WxH in screen coordinates")
     p.add_argument("--rotation-speed", type=float, default=20.0, help="light rotation speed, degrees per second")
+    p.add_argument("--speed", type=float, default=1.0, help="animation playback speed (default 1 = real time)")
+    p.add_argument("--paused", action="store_true", help="start an animated scene paused")
     p.add_argument("--frames", type=int, default=None, help="render this many frames (after the bake) and exit")
     p.add_argument("--screenshot", default=None, help="with --frames: save the last frame, with its UI, as PNG")
     p.add_argument("--record-dir", default=".", metavar="DIR",
@@ -66,9 +74,11 @@ def run(args) -> int:
         raise UserError(f"--record-dir {args.record_dir}: not a folder")
     if not (math.isfinite(args.record_fps) and args.record_fps > 0):
         raise UserError(f"--record-fps {args.record_fps}: must be a positive number")
+    if not math.isfinite(args.speed):
+        raise UserError(f"--speed {args.speed}: must be a finite number")
     v = Viewer(args.input, size=size, mode=args.mode, env=args.env, t=args.t, backend=args.backend,
                max_distance=args.max_distance, rotation_speed=args.rotation_speed, use_cache=not args.no_cache,
-               record_dir=args.record_dir, record_fps=args.record_fps)
+               record_dir=args.record_dir, record_fps=args.record_fps, speed=args.speed, playing=not args.paused)
     try:
         v.loop(frames=args.frames, screenshot=args.screenshot)
     finally:
@@ -99,7 +109,8 @@ def _open_window(size, title):
 
 class Viewer:
     def __init__(self, spec=None, size=(1280, 720), mode="diffuse", env=None, t=21, backend="cpu",
-                 max_distance=math.inf, rotation_speed=20.0, use_cache=True, record_dir=".", record_fps=30.0):
+                 max_distance=math.inf, rotation_speed=20.0, use_cache=True, record_dir=".", record_fps=30.0,
+                 speed=1.0, playing=True):
         import glfw
 
         from .render.engine import WindowTarget, window_context
@@ -140,6 +151,11 @@ class Viewer:
         self.recorded: list[str] = []
         self.record_message = ""
         self._rec_target = None
+        self.player = None
+        if self.session.animated:
+            from .render.player import AnimationPlayer
+
+            self.player = AnimationPlayer(self.session, playing=playing, speed=speed)
         self._install_input()
         self._init_imgui()
         self.start_bake()
@@ -182,6 +198,10 @@ class Viewer:
             self.screenshot_requests.append(self._screenshot_name())
         elif key == g.KEY_R:
             self.toggle_recording()
+        elif self.player is not None and key == g.KEY_P:
+            self.player.toggle()
+        elif self.player is not None and key in (g.KEY_LEFT, g.KEY_RIGHT):
+            self.player.step_frames(1 if key == g.KEY_RIGHT else -1)
 
     def on_mouse_button(self, win, button, action, mods):
         g = self.glfw
@@ -314,6 +334,9 @@ class Viewer:
         self.bake_error = None
         self.bake_started = time.perf_counter()
         s = self.session
+        if self.player is not None:
+            s.anim_t = self.player.time
+            self.player.error = None
 
         def work():
             try:
@@ -410,6 +433,8 @@ class Viewer:
             md = getattr(self, "_pending_md", md)
             s.max_distance = md if md > 0 else math.inf
             self.start_bake()
+        if self.player is not None:
+            self._animation_panel()
         imgui.separator()
         imgui.text(f"{self.fps:6.1f} fps   {self.frame_ms:6.2f} ms/frame")
         imgui.text(f"radiance updates: {r.radiance_updates}")
@@ -434,7 +459,38 @@ class Viewer:
             imgui.text_wrapped(self.record_message)
         imgui.text_disabled("drag: orbit  right: pan  wheel: zoom  shift-drag: light")
         imgui.text_disabled("space: rotate  F: frame  S: shot  R: record  H: hide  Esc: quit")
+        if self.player is not None:
+            imgui.text_disabled("P: play/pause  Left/Right: one frame")
         imgui.end()
+
+    def _animation_panel(self):
+        imgui = self._imgui
+        p = self.player
+        imgui.separator()
+        if imgui.button("pause (P)" if p.playing else "play (P)"):
+            p.toggle()
+        imgui.same_line()
+        _, p.loop = imgui.checkbox("loop", p.loop)
+        changed, t = imgui.slider_float("time s", p.time, 0.0, p.duration, "%.2f")
+        if changed:
+            p.seek(t)
+        _, p.speed = imgui.slider_float("speed x", p.speed, -2.0, 4.0, "%.2f")
+        shown = "-" if p.shown_t is None else f"{p.shown_t:.2f} s"
+        imgui.text(f"shown: {shown}{'  (stepping)' if p.busy else ''}")
+        pb = self.session.playback
+        if p.error:
+            imgui.text_colored(imgui.ImVec4(1, 0.4, 0.3, 1), f"step failed: {p.error}")
+        if pb is None:
+            return
+        rep = p.last.report if p.last is not None else None
+        if rep is not None:
+            c = rep.counters
+            imgui.text(f"last update: {1000 * rep.seconds:.1f} ms, {rep.rays_traced:,} rays traced")
+            imgui.text(f"  self {c['rays_traced_self']:,}  cross {c['rays_traced_cross']:,}")
+            imgui.text(f"  skipped: clean {c['rays_skipped_clean']:,}  static {c['rays_skipped_static']:,}")
+            imgui.text(f"  words uploaded: {p.last_words_uploaded:,}")
+        imgui.text(f"full bake: {1000 * pb.full_bake_seconds:.0f} ms, {pb.full_bake_rays:,} rays")
+        imgui.text(f"steps: {pb.steps}, {pb.rays_traced_steps:,} rays, {pb.words_uploaded:,} words up")
 
     # --- loop ------------------------------------------------------------------------------
 
@@ -443,6 +499,9 @@ class Viewer:
         self._poll_bake()
         if self.rotating and dt > 0 and not self.baking:  # turn the light once it can be seen
             self.renderer.set_light_rotation(self.renderer.yaw + self.rotation_speed * dt)
+        if self.player is not None and not self.baking:
+            self.player.advance(dt)
+            self.player.poll(self.renderer)
         self.target.resize(g.get_framebuffer_size(self.win))
         if min(self.target.size) < 1:
             return  # minimized
@@ -502,6 +561,8 @@ class Viewer:
             self._rec_target = None
         if self._bake_thread is not None and self._bake_thread.is_alive():
             self._bake_thread.join(timeout=60)
+        if self.player is not None:
+            self.player.close()
         if self._imgui is not None:
             self._imgui.backends.opengl3_shutdown()
             self._imgui.backends.glfw_shutdown()
