@@ -10,6 +10,8 @@ def add_parser(sub):
                        description="Benchmarks of run time against error; writes report.md, plots and results.json.")
     p.add_argument("--quick", action="store_true", help="the short run (under 10 minutes here)")
     p.add_argument("--out", default="bench-out", help="output folder")
+    p.add_argument("--shared", default=None,
+                   help="folder with meshes/ and reference/ (default: $SDPRT_SHARED, else ../shared)")
     return p
 
 
