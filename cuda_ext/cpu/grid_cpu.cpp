@@ -133,7 +133,8 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
     const float* p = tri_.data() + 9 * t;
     int* r = tri_range_.data() + 6 * t;
     triangle_cells(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3);
-    offset[t + 1] = (uint64_t)(r[3] - r[0] + 1) * (uint64_t)(r[4] - r[1] + 1) * (uint64_t)(r[5] - r[2] + 1);
+    offset[t + 1] = (uint64_t)for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3,
+                                            [](int, int, int) {});
   }
   // prefix sums, in parallel over thread blocks
   {
@@ -158,10 +159,10 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int64_t t = 0; t < n_faces; ++t) {
     const int* r = tri_range_.data() + 6 * t;
+    const float* p = tri_.data() + 9 * t;
     uint64_t o = offset[t];
-    for (int z = r[2]; z <= r[5]; ++z)
-      for (int y = r[1]; y <= r[4]; ++y)
-        for (int x = r[0]; x <= r[3]; ++x) pairs[o++] = KeyTri{cell_key(x, y, z), (uint32_t)t};
+    for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3,
+                  [&](int x, int y, int z) { pairs[o++] = KeyTri{cell_key(x, y, z), (uint32_t)t}; });
   }
   if (nt > 1) __gnu_parallel::sort(pairs.begin(), pairs.end());
   else std::sort(pairs.begin(), pairs.end());
@@ -429,24 +430,37 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     if (vmoved[f[0]] || vmoved[f[1]] || vmoved[f[2]]) moved.push_back((int32_t)t);
   }
   if (moved.empty()) return 0;
-  std::memcpy(verts_.data(), vertices, sizeof(float) * 3 * n_vertices);
-  fill_triangles(moved.data(), (int64_t)moved.size(), threads);
-
   const GridView g = view();
   const int64_t m = (int64_t)moved.size();
-  std::vector<int32_t> new_range(6 * m);
+  // the cells each moved triangle leaves: binned as it was (old positions, old ranges)
   std::vector<uint64_t> n_old(m + 1, 0), n_new(m + 1, 0);
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int64_t i = 0; i < m; ++i) {
-    const int64_t t = moved[i];
-    const float* p = tri_.data() + 9 * t;
+    const float* p = tri_.data() + 9 * (size_t)moved[i];
+    const int* o = tri_range_.data() + 6 * (size_t)moved[i];
+    n_old[i + 1] = (uint64_t)for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), o, o + 3, [](int, int, int) {});
+  }
+  for (int64_t i = 0; i < m; ++i) n_old[i + 1] += n_old[i];
+  std::vector<KeyTri> rem(n_old[m]);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t i = 0; i < m; ++i) {
+    const uint32_t t = (uint32_t)moved[i];
+    const float* p = tri_.data() + 9 * (size_t)t;
+    const int* o = tri_range_.data() + 6 * (size_t)t;
+    uint64_t k = n_old[i];
+    for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), o, o + 3,
+                  [&](int x, int y, int z) { rem[k++] = KeyTri{cell_key(x, y, z), t}; });
+  }
+  // the cells it enters
+  std::memcpy(verts_.data(), vertices, sizeof(float) * 3 * n_vertices);
+  fill_triangles(moved.data(), m, threads);
+  std::vector<int32_t> new_range(6 * m);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t i = 0; i < m; ++i) {
+    const float* p = tri_.data() + 9 * (size_t)moved[i];
     int* r = new_range.data() + 6 * i;
     triangle_cells(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3);
-    const int* o = tri_range_.data() + 6 * t;
-    n_old[i + 1] = (uint64_t)(o[3] - o[0] + 1) * (o[4] - o[1] + 1) * (o[5] - o[2] + 1);
-    n_new[i + 1] = (uint64_t)(r[3] - r[0] + 1) * (r[4] - r[1] + 1) * (r[5] - r[2] + 1);
   }
-  for (int64_t i = 0; i < m; ++i) n_old[i + 1] += n_old[i], n_new[i + 1] += n_new[i];
   for (int64_t i = 0; i < m; ++i) {
     const int* r = new_range.data() + 6 * i;
     for (int a = 0; a < 3; ++a) {
@@ -454,20 +468,22 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
         throw std::invalid_argument("update: a triangle moved more than 2^19 cells away from the grid's origin");
     }
   }
-  std::vector<KeyTri> rem(n_old[m]), ins(n_new[m]);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t i = 0; i < m; ++i) {
+    const float* p = tri_.data() + 9 * (size_t)moved[i];
+    const int* r = new_range.data() + 6 * i;
+    n_new[i + 1] = (uint64_t)for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3, [](int, int, int) {});
+  }
+  for (int64_t i = 0; i < m; ++i) n_new[i + 1] += n_new[i];
+  std::vector<KeyTri> ins(n_new[m]);
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int64_t i = 0; i < m; ++i) {
     const uint32_t t = (uint32_t)moved[i];
-    const int* o = tri_range_.data() + 6 * (size_t)t;
-    uint64_t k = n_old[i];
-    for (int z = o[2]; z <= o[5]; ++z)
-      for (int y = o[1]; y <= o[4]; ++y)
-        for (int x = o[0]; x <= o[3]; ++x) rem[k++] = KeyTri{cell_key(x, y, z), t};
+    const float* p = tri_.data() + 9 * (size_t)t;
     const int* r = new_range.data() + 6 * i;
-    k = n_new[i];
-    for (int z = r[2]; z <= r[5]; ++z)
-      for (int y = r[1]; y <= r[4]; ++y)
-        for (int x = r[0]; x <= r[3]; ++x) ins[k++] = KeyTri{cell_key(x, y, z), t};
+    uint64_t k = n_new[i];
+    for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3,
+                  [&](int x, int y, int z) { ins[k++] = KeyTri{cell_key(x, y, z), t}; });
   }
   if (nt > 1) {
     __gnu_parallel::sort(rem.begin(), rem.end());

@@ -69,21 +69,21 @@ __global__ void count_cells(GridView g, int64_t nf, int* ranges, uint32_t* count
   const float* p = g.tri + 9 * t;
   int* r = ranges + 6 * t;
   triangle_cells(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3);
-  counts[t] = (uint32_t)((r[3] - r[0] + 1) * (r[4] - r[1] + 1) * (r[5] - r[2] + 1));
+  counts[t] = (uint32_t)for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3, [](int, int, int) {});
 }
 
-__global__ void emit_pairs(const int* ranges, const uint32_t* offsets, int64_t nf, uint64_t* keys, uint32_t* tris) {
+__global__ void emit_pairs(GridView g, const int* ranges, const uint32_t* offsets, int64_t nf, uint64_t* keys,
+                           uint32_t* tris) {
   const int64_t t = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
   if (t >= nf) return;
   const int* r = ranges + 6 * t;
+  const float* p = g.tri + 9 * t;
   uint32_t o = offsets[t];
-  for (int z = r[2]; z <= r[5]; ++z)
-    for (int y = r[1]; y <= r[4]; ++y)
-      for (int x = r[0]; x <= r[3]; ++x) {
-        keys[o] = cell_key(x, y, z);
-        tris[o] = (uint32_t)t;
-        ++o;
-      }
+  for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3, [&](int x, int y, int z) {
+    keys[o] = cell_key(x, y, z);
+    tris[o] = (uint32_t)t;
+    ++o;
+  });
 }
 
 __global__ void insert_cells(const uint64_t* unique_keys, const uint32_t* run_start, const uint32_t* run_count,
@@ -242,7 +242,7 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
   check(cudaMemcpy(&n_entries, d_offsets.p + nf, sizeof(uint32_t), cudaMemcpyDeviceToHost), "entries");
   DeviceBuffer<uint64_t> d_keys(n_entries), d_keys_sorted(n_entries);
   DeviceBuffer<uint32_t> d_tris(n_entries), d_tris_sorted(n_entries);
-  if (nf) emit_pairs<<<blocks(nf), B>>>(d_ranges.p, d_offsets.p, nf, d_keys.p, d_tris.p);
+  if (nf) emit_pairs<<<blocks(nf), B>>>(g, d_ranges.p, d_offsets.p, nf, d_keys.p, d_tris.p);
   tmp_bytes = 0;
   cub::DeviceRadixSort::SortPairs(nullptr, tmp_bytes, d_keys.p, d_keys_sorted.p, d_tris.p, d_tris_sorted.p,
                                   (int64_t)n_entries, 0, 63);

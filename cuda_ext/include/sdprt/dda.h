@@ -10,9 +10,17 @@ namespace sdprt {
 struct DdaState {
   int c[3], step[3], stop[3];
   float inv_d[3];
+  float next[3];  // crossing parameter of the face that leaves the current cell, per axis
   float t, t_end;
   bool alive;
 };
+
+// Crossing parameter of the face that leaves the current cell along axis a.
+SDPRT_HD float dda_next_t(const GridView& g, const DdaState& s, V3 org, int a) {
+  if (s.step[a] == 0) return 3.402823466e38f;
+  const int face = s.c[a] + (s.step[a] > 0 ? 1 : 0);
+  return (g.origin[a] + (float)face * g.cell - org[a]) * s.inv_d[a];
+}
 
 // Clip the segment org + t dir, t in [0, tmax], to the box of cells [lo, hi] and find the first cell.
 SDPRT_HD DdaState dda_begin(const GridView& g, const int* lo, const int* hi, V3 org, V3 dir, float tmax) {
@@ -44,25 +52,20 @@ SDPRT_HD DdaState dda_begin(const GridView& g, const int* lo, const int* hi, V3 
     s.step[a] = dir[a] > 0.f ? 1 : (dir[a] < 0.f ? -1 : 0);
     s.stop[a] = dir[a] > 0.f ? hi[a] + 1 : lo[a] - 1;
   }
+  for (int a = 0; a < 3; ++a) s.next[a] = dda_next_t(g, s, org, a);
   return s;
-}
-
-// Crossing parameter of the face that leaves the current cell along axis a.
-SDPRT_HD float dda_next_t(const GridView& g, const DdaState& s, V3 org, int a) {
-  if (s.step[a] == 0) return 3.402823466e38f;
-  const int face = s.c[a] + (s.step[a] > 0 ? 1 : 0);
-  return (g.origin[a] + (float)face * g.cell - org[a]) * s.inv_d[a];
 }
 
 // Move to the next cell; false once the segment has left the box or ended.
 SDPRT_HD bool dda_step(const GridView& g, DdaState& s, V3 org) {
-  const float tx = dda_next_t(g, s, org, 0), ty = dda_next_t(g, s, org, 1), tz = dda_next_t(g, s, org, 2);
-  int a = tx < ty ? (tx < tz ? 0 : 2) : (ty < tz ? 1 : 2);
-  const float tn = a == 0 ? tx : (a == 1 ? ty : tz);
+  const float tx = s.next[0], ty = s.next[1], tz = s.next[2];
+  const int a = tx < ty ? (tx < tz ? 0 : 2) : (ty < tz ? 1 : 2);
+  const float tn = s.next[a];
   if (tn > s.t_end) return false;
   s.c[a] += s.step[a];
   if (s.c[a] == s.stop[a]) return false;
   s.t = tn;
+  s.next[a] = dda_next_t(g, s, org, a);
   return true;
 }
 
@@ -85,6 +88,7 @@ SDPRT_HD bool dda_jump(const GridView& g, DdaState& s, V3 org, V3 dir, float t) 
   }
   for (int a = 0; a < 3; ++a) s.c[a] = c[a];
   s.t = t;
+  for (int a = 0; a < 3; ++a) s.next[a] = dda_next_t(g, s, org, a);
   return true;
 }
 

@@ -62,4 +62,60 @@ SDPRT_HD void triangle_cells(const GridView& g, V3 a, V3 b, V3 c, int* lo, int* 
   hi[2] = cell_coord(mx.z + pad, g.origin.z, g.inv_cell);
 }
 
+// Triangle/box overlap by separating axes (T. Akenine-Möller, "Fast 3D Triangle-Box Overlap
+// Testing", JGT 6(1), 2001). Used with boxes grown by kCellPad, which dwarfs its rounding.
+SDPRT_HD bool tri_box_overlap(V3 c, float h, V3 a, V3 b, V3 cc) {
+  const V3 v0 = a - c, v1 = b - c, v2 = cc - c;
+  for (int ax = 0; ax < 3; ++ax) {
+    const float mn = min_(min_(v0[ax], v1[ax]), v2[ax]);
+    const float mx = max_(max_(v0[ax], v1[ax]), v2[ax]);
+    if (mn > h || mx < -h) return false;
+  }
+  const V3 e[3] = {v1 - v0, v2 - v1, v0 - v2};
+  const V3 v[3] = {v0, v1, v2};
+  for (int i = 0; i < 3; ++i) {
+    const V3 E = e[i];
+    // axes x × E, y × E, z × E
+    float p0, p1, p2, r;
+    p0 = E.y * v[0].z - E.z * v[0].y; p1 = E.y * v[1].z - E.z * v[1].y; p2 = E.y * v[2].z - E.z * v[2].y;
+    r = h * (absf(E.y) + absf(E.z));
+    if (min_(min_(p0, p1), p2) > r || max_(max_(p0, p1), p2) < -r) return false;
+    p0 = E.z * v[0].x - E.x * v[0].z; p1 = E.z * v[1].x - E.x * v[1].z; p2 = E.z * v[2].x - E.x * v[2].z;
+    r = h * (absf(E.x) + absf(E.z));
+    if (min_(min_(p0, p1), p2) > r || max_(max_(p0, p1), p2) < -r) return false;
+    p0 = E.x * v[0].y - E.y * v[0].x; p1 = E.x * v[1].y - E.y * v[1].x; p2 = E.x * v[2].y - E.y * v[2].x;
+    r = h * (absf(E.x) + absf(E.y));
+    if (min_(min_(p0, p1), p2) > r || max_(max_(p0, p1), p2) < -r) return false;
+  }
+  // plane of the triangle
+  const V3 e0 = e[0], e1 = e[1];
+  const V3 n{e0.y * e1.z - e0.z * e1.y, e0.z * e1.x - e0.x * e1.z, e0.x * e1.y - e0.y * e1.x};
+  const float d = -(n.x * v0.x + n.y * v0.y + n.z * v0.z);
+  const float r = h * (absf(n.x) + absf(n.y) + absf(n.z));
+  return !(d > r || d < -r);  // d: the plane's value at the box centre
+}
+
+// Calls f(x, y, z) for every cell of the range [lo, hi] that the triangle overlaps (grown
+// cells), and returns how many. Build, update and the device build all bin with this.
+template <class F>
+SDPRT_HD int for_each_cell(const GridView& g, V3 a, V3 b, V3 c, const int* lo, const int* hi, F&& f) {
+  if (lo[0] == hi[0] && lo[1] == hi[1] && lo[2] == hi[2]) {
+    f(lo[0], lo[1], lo[2]);
+    return 1;
+  }
+  const float h = g.cell * (0.5f + kCellPad);
+  int n = 0;
+  for (int z = lo[2]; z <= hi[2]; ++z)
+    for (int y = lo[1]; y <= hi[1]; ++y)
+      for (int x = lo[0]; x <= hi[0]; ++x) {
+        const V3 centre{g.origin.x + ((float)x + 0.5f) * g.cell, g.origin.y + ((float)y + 0.5f) * g.cell,
+                        g.origin.z + ((float)z + 0.5f) * g.cell};
+        if (tri_box_overlap(centre, h, a, b, c)) {
+          f(x, y, z);
+          ++n;
+        }
+      }
+  return n;
+}
+
 }  // namespace sdprt

@@ -50,8 +50,7 @@ SDPRT_HD bool test_cell(const GridView& g, const RayPre& r, int x, int y, int z,
     if (mb.seen(t)) { ++cnt.tri_repeats; continue; }
     mb.put(t);
     ++cnt.tri_tests;
-    const float* p = g.tri + 9 * (size_t)t;
-    if (hit_any(r, load_v3(p), load_v3(p + 3), load_v3(p + 6))) return true;
+    if (hit_any(r, g.tri + 9 * (size_t)t)) return true;
   }
   return false;
 }
@@ -86,8 +85,7 @@ SDPRT_HD bool occluded_brute(const float* tri, const int32_t* tri_object, uint32
   for (uint32_t t = 0; t < n_tri; ++t) {
     if (!counts_as_occluder(tri_object, t, exclude)) continue;
     ++cnt.tri_tests;
-    const float* p = tri + 9 * (size_t)t;
-    if (hit_any(r, load_v3(p), load_v3(p + 3), load_v3(p + 6))) return true;
+    if (hit_any(r, tri + 9 * (size_t)t)) return true;
   }
   return false;
 }

@@ -7,7 +7,8 @@ namespace sdprt {
 
 struct V3 {
   float x, y, z;
-  SDPRT_HD float operator[](int i) const { return i == 0 ? x : (i == 1 ? y : z); }
+  // indexed access without branches (x, y, z are contiguous in a standard-layout struct)
+  SDPRT_HD float operator[](int i) const { return (&x)[i]; }
 };
 
 SDPRT_HD V3 v3(float x, float y, float z) { return V3{x, y, z}; }
