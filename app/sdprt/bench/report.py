@@ -60,7 +60,7 @@ def main(args) -> int:
     t_start = time.perf_counter()
     shared = find_shared(getattr(args, "shared", None))
     meshes = Meshes(shared)
-    res: dict = {"mode": "quick" if args.quick else "full", "shared": str(shared) if shared else None,
+    res: dict = {"mode": "quick" if args.quick else "full", "shared": os.path.relpath(shared) if shared else None,
                  "machine": machine()}
     log(f"sdprt bench ({res['mode']}), shared data: {shared}")
 
