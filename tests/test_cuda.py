@@ -34,13 +34,12 @@ def test_cuda_refused_without_device_never_falls_back():
 
 
 def test_cuda_compiled_when_nvcc_was_found():
-    import shutil
+    # .ci/run sets SDPRT_EXPECT_CUDA=1 when nvcc is on the machine that built the package
+    import os
 
-    if shutil.which("nvcc") is None:
-        pytest.skip("nvcc not on PATH")
-    import sysconfig  # noqa: F401
-
-    assert CUDA["compiled"], "nvcc is on PATH but the CUDA sources were not compiled in"
+    if os.environ.get("SDPRT_EXPECT_CUDA") != "1":
+        pytest.skip("the build was not asked to include CUDA (SDPRT_EXPECT_CUDA unset)")
+    assert CUDA["compiled"], "nvcc was found at build time but the CUDA sources were not compiled in"
 
 
 @gpu

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from .visibility import device_coordinates, offset_scale, words_per_vertex
+from .visibility import offset_scale, tracer_inputs, words_per_vertex
 
 
 def bake(mesh, points, max_distance=math.inf, cell_size=0.0, progress=None, receivers=None,
@@ -16,7 +16,7 @@ def bake(mesh, points, max_distance=math.inf, cell_size=0.0, progress=None, rece
     from . import _core
     from .progress import progress_bar
 
-    v32, _ = device_coordinates(mesh.vertices)
+    v32, cell_size, tmax, e2 = tracer_inputs(mesh.vertices, cell_size, max_distance)
     f32 = np.ascontiguousarray(mesh.faces, dtype=np.int32)
     if receivers is None:
         pos, nrm = v32, np.ascontiguousarray(mesh.normals, dtype=np.float64)
@@ -27,7 +27,8 @@ def bake(mesh, points, max_distance=math.inf, cell_size=0.0, progress=None, rece
     bits = np.zeros((len(pos), words_per_vertex(len(x))), dtype=np.uint32)
     t0 = time.perf_counter()
     with progress_bar("tracing (cuda)", len(pos), enabled=progress is not False) as update:
-        stats = _core.cuda_bake(v32, f32, pos, nrm, x, bits, float(max_distance), offset_scale(v32),
+        stats = _core.cuda_bake(v32, f32, pos, nrm, x, bits, tmax, offset_scale(v32),
                                 float(cell_size), int(launch_receivers), lambda done, total: update(done))
     stats["seconds_wall"] = time.perf_counter() - t0
+    stats["cell_size"] = math.ldexp(stats["cell_size"], e2)
     return bits, stats

@@ -133,6 +133,17 @@ def unit_exponent(vertices, center) -> int:
     return math.frexp(m)[1] if m > 0 and math.isfinite(m) else 0
 
 
+def tracer_inputs(vertices, cell_size=0.0, max_distance=math.inf) -> tuple[np.ndarray, float, float, int]:
+    """What every tracer (cpu, brute, cuda) is given: float32 geometry about its centre, scaled by
+    a power of two (2^-e) to unit size, and the cell size and max_distance in those units; and e."""
+    v = np.asarray(vertices, dtype=np.float64)
+    center = 0.5 * (v.min(axis=0) + v.max(axis=0))
+    e2 = unit_exponent(v, center)
+    v32, _ = device_coordinates(np.ldexp(v - center, -e2), np.zeros(3))
+    tmax = math.ldexp(float(max_distance), -e2) if math.isfinite(max_distance) else math.inf
+    return v32, math.ldexp(float(cell_size), -e2), tmax, e2
+
+
 def offset_scale(vertices32: np.ndarray) -> float:
     """The magnitude the ray-origin offset is relative to (cuda_ext/include/sdprt/offset.h)."""
     s = float(np.abs(vertices32).max()) if len(vertices32) else 1.0
@@ -190,14 +201,11 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
     from . import _core
     from .progress import progress_bar
 
-    v = np.asarray(vertices, dtype=np.float64)
-    center = 0.5 * (v.min(axis=0) + v.max(axis=0))
-    e2 = unit_exponent(v, center)
-    v32, _ = device_coordinates(np.ldexp(v - center, -e2), np.zeros(3))
+    v32, cell_size, tmax, e2 = tracer_inputs(vertices, cell_size, max_distance)
     f32 = np.ascontiguousarray(faces, dtype=np.int32)
     x = np.ascontiguousarray(points, dtype=np.float64)
     t0 = time.perf_counter()
-    grid = _core.Grid(v32, f32, None, math.ldexp(float(cell_size), -e2), int(threads))
+    grid = _core.Grid(v32, f32, None, cell_size, int(threads))
     t1 = time.perf_counter()
     scale = offset_scale(v32)
     if receivers is None:
@@ -209,7 +217,6 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
         nrm = np.ascontiguousarray(np.asarray(normals, dtype=np.float64)[idx])
     n_recv = len(pos)
     bits = np.zeros((n_recv, words_per_vertex(len(x))), dtype=np.uint32)
-    tmax = math.ldexp(float(max_distance), -e2) if math.isfinite(max_distance) else math.inf
     totals: dict = {}
     chunk = max(256, n_recv // 200)
     with progress_bar(f"tracing ({method})", n_recv, enabled=progress is not False) as update:
