@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .visibility import offset_scale, words_per_vertex
+from .visibility import offset_scale, unit_exponent, words_per_vertex
 
 COUNTERS = ("rays_traced_self", "rays_traced_cross", "rays_skipped_hemisphere", "rays_skipped_self_occluded",
             "rays_skipped_clean", "rays_skipped_static", "triangles_moved", "dirty_cells", "words_changed")
@@ -89,6 +89,9 @@ class DynamicScene:
         self.local_centres = [0.5 * (o.rest_vertices.min(0) + o.rest_vertices.max(0)) for o in self.objects]
         wv = np.concatenate([o.world_vertices(0.0) for o in self.objects])
         self.scene_centre = 0.5 * (wv.min(0) + wv.max(0))
+        # and fixed power-of-two unit scales (exact; keep float32 products clear of under/overflow)
+        self.local_exp = [unit_exponent(o.rest_vertices, c) for o, c in zip(self.objects, self.local_centres)]
+        self.world_exp = unit_exponent(wv, self.scene_centre)
         self.offsets = np.cumsum([0] + [o.n_vertices for o in self.objects])
         self._faces_world = np.concatenate([o.faces.astype(np.int64) + b for o, b in
                                             zip(self.objects, self.offsets[:-1])]).astype(np.int32)
@@ -107,9 +110,15 @@ class DynamicScene:
         R = M[:3, :3]
         wv = lv @ R.T + M[:3, 3]
         wn = ln @ R.T
-        local_pos = np.ascontiguousarray(lv - self.local_centres[i], dtype=np.float32)
-        world_pos = np.ascontiguousarray(wv - self.scene_centre, dtype=np.float32)
+        local_pos = np.ascontiguousarray(np.ldexp(lv - self.local_centres[i], -self.local_exp[i]), dtype=np.float32)
+        world_pos = np.ascontiguousarray(np.ldexp(wv - self.scene_centre, -self.world_exp), dtype=np.float32)
         return local_pos, np.ascontiguousarray(ln), world_pos, np.ascontiguousarray(wn), R
+
+    def _tmax_local(self, i: int) -> float:
+        return math.ldexp(self.max_distance, -self.local_exp[i]) if math.isfinite(self.max_distance) else math.inf
+
+    def _tmax_world(self) -> float:
+        return math.ldexp(self.max_distance, -self.world_exp) if math.isfinite(self.max_distance) else math.inf
 
     def directions(self, i: int) -> np.ndarray:
         """World directions of object i's bits: R_o x_k."""
@@ -131,7 +140,7 @@ class DynamicScene:
             g = core.Grid(lp, o.faces, None, 0.0, self.threads)
             self.local_grids.append(g)
             S = np.zeros((o.n_vertices, self.W), np.uint32)
-            s = core.trace(g, lp, ln, self.points, S, 0, len(lp), self.max_distance, offset_scale(lp),
+            s = core.trace(g, lp, ln, self.points, S, 0, len(lp), self._tmax_local(i), offset_scale(lp),
                            None, None, "grid", self.threads)
             _add(counters, s, "self", per[i])
             C = np.full((o.n_vertices, self.W), 0xFFFFFFFF, np.uint32)
@@ -142,7 +151,7 @@ class DynamicScene:
             for i, st in enumerate(self.states):
                 st.cross_bits = np.zeros_like(st.self_bits)
                 s = core.trace(self.world_grid, st.world_pos, st.world_nrm, self.directions(i), st.cross_bits,
-                               0, len(st.world_pos), self.max_distance, offset_scale(st.world_pos),
+                               0, len(st.world_pos), self._tmax_world(), offset_scale(st.world_pos),
                                np.full(len(st.world_pos), i, np.int32), st.self_bits, "grid", self.threads)
                 _add(counters, s, "cross", per[i])
         self.t = float(t)
@@ -174,7 +183,7 @@ class DynamicScene:
             counters["triangles_moved"] += g.update(lp, self.threads)
             counters["dirty_cells"] += g.dirty_cells
             s, words = core.retrace(g, lp, ln, self.points, st.self_bits, moved.astype(np.uint8), 0, len(lp),
-                                    self.max_distance, offset_scale(lp), None, None, self.threads)
+                                    self._tmax_local(i), offset_scale(lp), None, None, self.threads)
             _add(counters, s, "self", per[i])
             sc = moved.copy()
             sc[np.asarray(words, np.int64) // self.W] = True
@@ -199,7 +208,7 @@ class DynamicScene:
                     per[i]["rays_skipped_static"] += o.n_vertices * len(self.points)
                     continue
                 s, _ = core.retrace(self.world_grid, wp, wn, self.directions(i), st.cross_bits,
-                                    moved.astype(np.uint8), 0, len(wp), self.max_distance, offset_scale(wp),
+                                    moved.astype(np.uint8), 0, len(wp), self._tmax_world(), offset_scale(wp),
                                     np.full(len(wp), i, np.int32), st.self_bits, self.threads)
                 _add(counters, s, "cross", per[i])
             for i, st in enumerate(self.states):
