@@ -322,3 +322,32 @@ def test_real_sigint_exits_130_with_a_playable_file(tmp_path):
     _, frames = decode(out)
     assert len(frames) == int(m.group(1)) > 0
     assert leftovers(tmp_path) == []
+
+
+def test_animated_scene_moves_with_a_fixed_camera_and_light_and_is_deterministic(tmp_path):
+    """`default` with the camera and the light held still: only the orbiting moon (and its
+    shadow) can change the picture; frame i is time i/fps, so two runs of the command give the
+    same frames, and each reports the incremental rays against a full bake per frame. (Two
+    processes, as a user runs it: in one process that has already run Mesa, libx264's AVX-512 code
+    has been seen to encode the same input frames into different bytes.)"""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    app = str(Path(__file__).resolve().parents[1] / "app")
+    env = dict(os.environ, PYTHONPATH=app)
+    args = ["record", "default", "--seconds", "1", "--fps", "6", "--camera", "fixed", "--light-rotation", "0",
+            "--size", "96x64", "--t", "5", "--quiet", "--crf", "0"]
+    runs = []
+    for name in ("a.mp4", "b.mp4"):
+        p = subprocess.run([sys.executable, "-m", "sdprt", *args, "--out", str(tmp_path / name)], env=env,
+                           capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr
+        assert "6 incremental steps" in p.stdout and "a full bake per frame would trace" in p.stdout
+        runs.append(decode(tmp_path / name)[1])
+    fa, fb = runs
+    assert len(fa) == 6
+    np.testing.assert_array_equal(fa, fb)
+    diffs = [np.abs(fa[i].astype(int) - fa[i + 1].astype(int)).max() for i in range(5)]
+    assert min(diffs) > 20, diffs  # every frame moved: the moon crosses pixels each 1/6 s

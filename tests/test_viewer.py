@@ -102,3 +102,66 @@ def test_without_display_points_to_render_and_record():
                        text=True, timeout=120)
     assert p.returncode == 1
     assert "sdprt render" in p.stderr and "sdprt record" in p.stderr
+
+
+PLAY_SCRIPT = textwrap.dedent(r"""
+    import sys, time, numpy as np
+    import glfw
+    from PIL import Image
+    from sdprt.viewer import Viewer
+
+    v = Viewer("default", size=(320, 240), t=5, use_cache=False, rotation_speed=0.0)
+    p = v.player
+    assert p is not None and p.playing, "an animated scene starts playing"
+    while v.baking:
+        v.draw(0.0); glfw.poll_events()
+    pb = v.session.playback
+
+    def frames(n, dt):
+        for _ in range(n):
+            v.draw(dt); glfw.swap_buffers(v.win); glfw.poll_events()
+            p.wait()
+
+    v.show_ui = False
+    frames(1, 0.0)
+    v.screenshot_requests.append(sys.argv[1]); frames(1, 0.0)
+    frames(4, 0.2)  # the clock runs at 1x: about 0.8 s of scene time
+    assert pb.steps >= 2 and p.shown_t > 0.3, (pb.steps, p.shown_t)
+    v.on_key(v.win, glfw.KEY_P, 0, glfw.PRESS, 0)
+    assert not p.playing, "P did not pause"
+    frames(2, 0.2)
+    held, steps = p.time, pb.steps
+    frames(3, 0.2)
+    assert p.time == held and pb.steps == steps, "paused, yet the clock or the visibility moved"
+    p.seek(4.0)  # the panel's slider: half an orbit on
+    frames(3, 0.2)
+    assert p.shown_t == 4.0, p.shown_t
+    rep = p.last.report
+    assert rep.rays_traced > 0 and p.last_words_uploaded > 0 and rep.counters["rays_skipped_clean"] > 0
+    assert pb.full_bake_rays > rep.rays_traced
+    v.screenshot_requests.append(sys.argv[2]); frames(1, 0.0)
+    v.on_key(v.win, glfw.KEY_P, 0, glfw.PRESS, 0)
+    assert p.playing
+    v.show_ui = True
+    v.screenshot_requests.append(sys.argv[3]); frames(1, 0.05)
+    v.close()
+    print("OK", pb.steps, rep.rays_traced, p.last_words_uploaded)
+""")
+
+
+def test_viewer_plays_pauses_and_scrubs_an_animated_scene(tmp_path):
+    _xvfb()
+    script = tmp_path / "play.py"
+    script.write_text(PLAY_SCRIPT)
+    shots = [tmp_path / f"{n}.png" for n in ("t0", "t4", "panel")]
+    env = dict(os.environ, PYTHONPATH=APP, SDPRT_CACHE_DIR=str(tmp_path / "cache"))
+    p = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 800x600x24", sys.executable, str(script),
+                        *map(str, shots)], env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "OK" in p.stdout
+    from PIL import Image
+
+    a, b = (np.asarray(Image.open(s).convert("RGB")).astype(int) for s in shots[:2])
+    # the same camera and light: half an orbit later the moon (and its shadow) is elsewhere
+    assert (np.abs(a - b).max(2) > 40).mean() > 0.002
+    assert Image.open(shots[2]).size == (320, 240)
