@@ -144,6 +144,22 @@ def tracer_inputs(vertices, cell_size=0.0, max_distance=math.inf) -> tuple[np.nd
     return v32, math.ldexp(float(cell_size), -e2), tmax, e2
 
 
+def morton_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
+    """Permutation that sorts points along a Z-order curve. Tracing receivers (and storing
+    triangles) in this order keeps neighbouring work on neighbouring cells and cache lines; the
+    bits do not depend on it."""
+    p = np.asarray(points, dtype=np.float64)
+    if len(p) == 0:
+        return np.zeros(0, np.int64)
+    lo, hi = p.min(0), p.max(0)
+    q = ((p - lo) / np.maximum(hi - lo, 1e-300) * (2 ** bits - 1)).astype(np.uint64)
+    code = np.zeros(len(p), np.uint64)
+    for b in range(bits):
+        for a in range(3):
+            code |= ((q[:, a] >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b + a)
+    return np.argsort(code, kind="stable")
+
+
 def offset_scale(vertices32: np.ndarray) -> float:
     """The magnitude the ray-origin offset is relative to (cuda_ext/include/sdprt/offset.h)."""
     s = float(np.abs(vertices32).max()) if len(vertices32) else 1.0
@@ -201,20 +217,20 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
     from . import _core
     from .progress import progress_bar
 
+    t0 = time.perf_counter()  # the build includes preparing and ordering the geometry
     v32, cell_size, tmax, e2 = tracer_inputs(vertices, cell_size, max_distance)
     f32 = np.ascontiguousarray(faces, dtype=np.int32)
+    if len(f32):
+        f32 = np.ascontiguousarray(f32[morton_order(v32[f32[:, 0]])])
     x = np.ascontiguousarray(points, dtype=np.float64)
-    t0 = time.perf_counter()
     grid = _core.Grid(v32, f32, None, cell_size, int(threads))
     t1 = time.perf_counter()
     scale = offset_scale(v32)
-    if receivers is None:
-        pos = v32
-        nrm = np.ascontiguousarray(normals, dtype=np.float64)
-    else:
-        idx = np.asarray(receivers, dtype=np.int64)
-        pos = np.ascontiguousarray(v32[idx])
-        nrm = np.ascontiguousarray(np.asarray(normals, dtype=np.float64)[idx])
+    idx = np.arange(len(v32)) if receivers is None else np.asarray(receivers, dtype=np.int64)
+    order = morton_order(v32[idx])
+    idx = idx[order]
+    pos = np.ascontiguousarray(v32[idx])
+    nrm = np.ascontiguousarray(np.asarray(normals, dtype=np.float64)[idx])
     n_recv = len(pos)
     bits = np.zeros((n_recv, words_per_vertex(len(x))), dtype=np.uint32)
     totals: dict = {}
@@ -226,6 +242,9 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
             for k, val in s.items():
                 totals[k] = totals.get(k, 0) + val
             update(r1)
+    out = np.empty_like(bits)
+    out[order] = bits
+    bits = out
     t2 = time.perf_counter()
     totals.update(seconds_build=(t1 - t0) if method == "grid" else 0.0, seconds_trace=t2 - t1,
                   cell_size=math.ldexp(grid.cell_size, e2), occupied_cells=grid.occupied_cells, grid_entries=grid.entries)

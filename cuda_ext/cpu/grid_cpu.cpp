@@ -223,7 +223,7 @@ void HostGrid::build_distance() {
     // room for objects to move a little beyond the box without leaving the field
     const int margin = kMaxSkip;
     olo_[a] = lo_[a] - margin;
-    dims[a] = hi_[a] - lo_[a] + 1 + 2 * margin;
+    dims[a] = (hi_[a] - lo_[a] + 1 + 2 * margin + 3) & ~3;  // whole bricks
     total *= (uint64_t)dims[a];
   }
   if (total > (1ull << 27)) return;  // 128 MiB at most; beyond it the table alone answers
@@ -244,7 +244,7 @@ bool HostGrid::set_occupied(int x, int y, int z) {
   if (dist_.empty()) return false;
   const int ox = x - olo_[0], oy = y - olo_[1], oz = z - olo_[2];
   if (ox < 0 || oy < 0 || oz < 0 || ox >= odims_[0] || oy >= odims_[1] || oz >= odims_[2]) return false;
-  uint8_t& d = dist_[((size_t)oz * odims_[1] + oy) * odims_[0] + ox];
+  uint8_t& d = dist_[field_index(ox, oy, oz, odims_)];
   const bool was_empty = d != 0;
   d = 0;
   return was_empty;
@@ -269,7 +269,7 @@ void HostGrid::refresh_distance(const int* lo, const int* hi, int threads) {
   const int nx = odims_[0], ny = odims_[1], nz = odims_[2];
   auto occ = [&](int x, int y, int z) {
     if (x < 0 || y < 0 || z < 0 || x >= nx || y >= ny || z >= nz) return true;
-    return dist_[((size_t)z * ny + y) * nx + x] == 0;
+    return dist_[field_index(x, y, z, odims_)] == 0;
   };
   const int nt = threads > 0 ? threads : omp_get_max_threads();
   // pass x: rows of S (y, z), cells of R along x
@@ -324,8 +324,8 @@ void HostGrid::refresh_distance(const int* lo, const int* hi, int threads) {
       }
   for (int z = 0; z < rd[2]; ++z)
     for (int y = 0; y < rd[1]; ++y)
-      std::memcpy(&dist_[((size_t)(r0[2] + z) * ny + (r0[1] + y)) * nx + r0[0]],
-                  &d3[((size_t)z * rd[1] + y) * rd[0]], rd[0]);
+      for (int x = 0; x < rd[0]; ++x)
+        dist_[field_index(r0[0] + x, r0[1] + y, r0[2] + z, odims_)] = d3[((size_t)z * rd[1] + y) * rd[0] + x];
 }
 
 GridView HostGrid::view() const {

@@ -39,12 +39,21 @@ SDPRT_HD int cell_coord(float p, float origin, float inv_cell) {
 
 constexpr int kMaxSkip = 8;  // cap of the distance field
 
+// The field is stored in 4x4x4 bricks of one byte a cell: one cache line holds a brick, so a ray
+// finds the next cells it visits, whatever its direction, mostly in the line it already has.
+// Field dimensions are multiples of 4.
+SDPRT_HD size_t field_index(int x, int y, int z, const int* dims) {
+  const size_t bx = (size_t)(x >> 2), by = (size_t)(y >> 2), bz = (size_t)(z >> 2);
+  const size_t brick = (bz * (size_t)(dims[1] >> 2) + by) * (size_t)(dims[0] >> 2) + bx;
+  return brick * 64 + (size_t)(((z & 3) << 4) | ((y & 3) << 2) | (x & 3));
+}
+
 SDPRT_HD int empty_distance(const GridView& g, int x, int y, int z) {
   if (!g.dist) return 0;
   const int ox = x - g.olo[0], oy = y - g.olo[1], oz = z - g.olo[2];
   if (ox < 0 || oy < 0 || oz < 0 || ox >= g.odims[0] || oy >= g.odims[1] || oz >= g.odims[2])
     return 0;  // outside the field: ask the table
-  return g.dist[((size_t)oz * (size_t)g.odims[1] + (size_t)oy) * (size_t)g.odims[0] + (size_t)ox];
+  return g.dist[field_index(ox, oy, oz, g.odims)];
 }
 
 // Conservative cell range of a triangle: its bounding box grown by a small fraction of a cell,
