@@ -22,6 +22,26 @@ import numpy as np
 # follow the machine's cores, makes the same command give the same bytes everywhere.
 X264_THREADS = 2
 X264_OPTIONS = {"crf": "18", "preset": "medium"}
+# x264 name <- /proc/cpuinfo flag, for every instruction set x264 uses below AVX-512
+_X264_CPU = (("MMX2", "sse"), ("SSE", "sse"), ("SSE2", "sse2"), ("SSE3", "pni"), ("SSSE3", "ssse3"),
+             ("SSE4.1", "sse4_1"), ("SSE4.2", "sse4_2"), ("LZCNT", "abm"), ("AVX", "avx"), ("FMA3", "fma"),
+             ("BMI1", "bmi1"), ("BMI2", "bmi2"), ("AVX2", "avx2"))
+
+
+def x264_asm() -> str | None:
+    """x264's instruction sets without AVX-512 on a CPU that has it, else None (x264's own
+    choice). Measured: in a process that has already run Mesa (llvmpipe), libx264's AVX-512 code
+    turns the same frames into different bytes from one encode to the next; without it, and with
+    every other set x264 would pick, the output is bit-identical to a clean process's."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return None
+    line = next((ln for ln in text.splitlines() if ln.startswith("flags")), "")
+    flags = set(line.partition(":")[2].split())
+    if not any(f.startswith("avx512") for f in flags):
+        return None
+    return ",".join(name for name, flag in _X264_CPU if flag in flags)
 
 
 def parse_even_size(text: str) -> tuple[int, int]:
@@ -86,6 +106,9 @@ class VideoWriter:
             opts = dict(X264_OPTIONS)
             if crf is not None:
                 opts["crf"] = str(int(crf))
+            asm = x264_asm()
+            if asm:
+                opts["x264-params"] = f"asm={asm}"
             st.options = opts
             st.codec_context.thread_count = X264_THREADS
             self._stream = st
