@@ -24,10 +24,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .visibility import offset_scale, unit_exponent, words_per_vertex
+from .visibility import morton_order, offset_scale, unit_exponent, words_per_vertex
 
 COUNTERS = ("rays_traced_self", "rays_traced_cross", "rays_skipped_hemisphere", "rays_skipped_self_occluded",
-            "rays_skipped_clean", "rays_skipped_static", "triangles_moved", "dirty_cells", "words_changed")
+            "rays_skipped_clean", "rays_skipped_static", "triangles_moved", "dirty_cells", "words_changed",
+            "full_rebakes")
+
+# A deforming object of which more than this fraction of the vertices moved is re-traced in full
+# (same bits, measured cheaper than an update: bench/incremental.py).
+REBAKE_FRACTION = 0.5
 
 
 def _add(total: dict, s: dict, kind: str, per_object: dict | None = None) -> None:
@@ -93,8 +98,13 @@ class DynamicScene:
         self.local_exp = [unit_exponent(o.rest_vertices, c) for o, c in zip(self.objects, self.local_centres)]
         self.world_exp = unit_exponent(wv, self.scene_centre)
         self.offsets = np.cumsum([0] + [o.n_vertices for o in self.objects])
-        self._faces_world = np.concatenate([o.faces.astype(np.int64) + b for o, b in
-                                            zip(self.objects, self.offsets[:-1])]).astype(np.int32)
+        # receivers run in Z-order of their rest positions, and the grids store triangles in the
+        # Z-order of their first corners: locality only, the bits do not depend on either
+        self.orders = [np.ascontiguousarray(morton_order(o.rest_vertices), dtype=np.int64) for o in self.objects]
+        self.local_faces = [np.ascontiguousarray(o.faces[morton_order(o.rest_vertices[o.faces[:, 0]])])
+                            for o in self.objects]
+        self._faces_world = np.concatenate([f.astype(np.int64) + b for f, b in
+                                            zip(self.local_faces, self.offsets[:-1])]).astype(np.int32)
         self._face_object = np.concatenate([np.full(o.n_faces, i, np.int32) for i, o in enumerate(self.objects)])
         self.t: float | None = None
         self.states: list[ObjectState] = []
@@ -137,11 +147,11 @@ class DynamicScene:
         self.states, self.local_grids = [], []
         for i, o in enumerate(self.objects):
             lp, ln, wp, wn, R = self._inputs(i, t)
-            g = core.Grid(lp, o.faces, None, 0.0, self.threads)
+            g = core.Grid(lp, self.local_faces[i], None, 0.0, self.threads)
             self.local_grids.append(g)
             S = np.zeros((o.n_vertices, self.W), np.uint32)
             s = core.trace(g, lp, ln, self.points, S, 0, len(lp), self._tmax_local(i), offset_scale(lp),
-                           None, None, "grid", self.threads)
+                           None, None, "grid", self.threads, self.orders[i])
             _add(counters, s, "self", per[i])
             C = np.full((o.n_vertices, self.W), 0xFFFFFFFF, np.uint32)
             self.states.append(ObjectState(lp, ln, wp, wn, R, S, C))
@@ -152,7 +162,8 @@ class DynamicScene:
                 st.cross_bits = np.zeros_like(st.self_bits)
                 s = core.trace(self.world_grid, st.world_pos, st.world_nrm, self.directions(i), st.cross_bits,
                                0, len(st.world_pos), self._tmax_world(), offset_scale(st.world_pos),
-                               np.full(len(st.world_pos), i, np.int32), st.self_bits, "grid", self.threads)
+                               np.full(len(st.world_pos), i, np.int32), st.self_bits, "grid", self.threads,
+                               self.orders[i])
                 _add(counters, s, "cross", per[i])
         self.t = float(t)
         return StepReport(self.t, counters, time.perf_counter() - t0, per)
@@ -179,11 +190,24 @@ class DynamicScene:
                 counters["rays_skipped_static"] += o.n_vertices * len(self.points)
                 per[i]["rays_skipped_static"] += o.n_vertices * len(self.points)
                 continue
-            g = self.local_grids[i]
-            counters["triangles_moved"] += g.update(lp, self.threads)
-            counters["dirty_cells"] += g.dirty_cells
-            s, words = core.retrace(g, lp, ln, self.points, st.self_bits, moved.astype(np.uint8), 0, len(lp),
-                                    self._tmax_local(i), offset_scale(lp), None, None, self.threads)
+            if moved.mean() > REBAKE_FRACTION:
+                # most receivers moved: a fresh grid and a full trace cost less than an update
+                old_bits = st.self_bits
+                g = core.Grid(lp, self.local_faces[i], None, 0.0, self.threads)
+                self.local_grids[i] = g
+                st.self_bits = np.zeros_like(old_bits)
+                s = core.trace(g, lp, ln, self.points, st.self_bits, 0, len(lp), self._tmax_local(i),
+                               offset_scale(lp), None, None, "grid", self.threads, self.orders[i])
+                counters["full_rebakes"] += 1
+                counters["triangles_moved"] += o.n_faces
+                words = np.flatnonzero((st.self_bits != old_bits).ravel())
+            else:
+                g = self.local_grids[i]
+                counters["triangles_moved"] += g.update(lp, self.threads)
+                counters["dirty_cells"] += g.dirty_cells
+                s, words = core.retrace(g, lp, ln, self.points, st.self_bits, moved.astype(np.uint8), 0, len(lp),
+                                        self._tmax_local(i), offset_scale(lp), None, None, self.threads,
+                                        self.orders[i])
             _add(counters, s, "self", per[i])
             sc = moved.copy()
             sc[np.asarray(words, np.int64) // self.W] = True
@@ -209,7 +233,7 @@ class DynamicScene:
                     continue
                 s, _ = core.retrace(self.world_grid, wp, wn, self.directions(i), st.cross_bits,
                                     moved.astype(np.uint8), 0, len(wp), self._tmax_world(), offset_scale(wp),
-                                    np.full(len(wp), i, np.int32), st.self_bits, self.threads)
+                                    np.full(len(wp), i, np.int32), st.self_bits, self.threads, self.orders[i])
                 _add(counters, s, "cross", per[i])
             for i, st in enumerate(self.states):
                 diff = np.flatnonzero(((st.self_bits & st.cross_bits) != before[i]).ravel())
@@ -226,6 +250,11 @@ class DynamicScene:
     def bits(self) -> np.ndarray:
         """V = S & C of all objects, concatenated in scene order, (sum V_o, W) uint32."""
         return np.concatenate([st.self_bits & st.cross_bits for st in self.states])
+
+    def faces(self) -> np.ndarray:
+        """All objects' faces in scene order, as indices into bits() rows."""
+        return np.concatenate([o.faces.astype(np.int64) + b for o, b in
+                               zip(self.objects, self.offsets[:-1])]).astype(np.int32)
 
     def normals_local(self) -> np.ndarray:
         return np.concatenate([st.local_nrm for st in self.states])
@@ -297,11 +326,11 @@ def bake_scene_cli(args) -> int:
                      directions=dyn.points, weights=dyn.weights, rotations=dyn.rotations(),
                      object_offsets=dyn.offsets, object_names=names,
                      vertices=np.concatenate([o.world_vertices(scene.frame_time(frame)) for o in dyn.objects]),
-                     normals=np.concatenate([st.world_nrm for st in dyn.states]), faces=dyn._faces_world)
+                     normals=np.concatenate([st.world_nrm for st in dyn.states]), faces=dyn.faces())
     c = first.counters
     info = {
         "input": str(args.input), "scene": scene.name, "out": str(out), "frame": frame,
-        "incremental": bool(args.incremental), "vertices": int(dyn.offsets[-1]), "faces": len(dyn._faces_world),
+        "incremental": bool(args.incremental), "vertices": int(dyn.offsets[-1]), "faces": int(sum(o.n_faces for o in dyn.objects)),
         "objects": len(dyn.objects), "directions": len(dyn.points), "backend": "cpu",
         "rays_traced": int(c["rays_traced_self"] + c["rays_traced_cross"]),
         "rays_traced_self": int(c["rays_traced_self"]), "rays_traced_cross": int(c["rays_traced_cross"]),

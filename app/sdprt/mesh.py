@@ -80,9 +80,10 @@ def area_weighted_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray
         m = float(np.abs(v - c).max())
         v = np.ldexp(v - c, -math.frexp(m)[1]) if 0 < m < math.inf else v
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 * area
-    n = np.zeros_like(v)
-    for c in range(3):
-        np.add.at(n, f[:, c], fn)
+    # scatter-add of the face normals to their corners (bincount: np.add.at is ~20x slower)
+    idx = f.ravel()
+    w = np.repeat(fn, 3, axis=0)
+    n = np.stack([np.bincount(idx, weights=w[:, a], minlength=len(v)) for a in range(3)], axis=1)
     return normalize_normals(n)
 
 

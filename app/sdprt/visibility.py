@@ -226,11 +226,13 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
     grid = _core.Grid(v32, f32, None, cell_size, int(threads))
     t1 = time.perf_counter()
     scale = offset_scale(v32)
-    idx = np.arange(len(v32)) if receivers is None else np.asarray(receivers, dtype=np.int64)
-    order = morton_order(v32[idx])
-    idx = idx[order]
-    pos = np.ascontiguousarray(v32[idx])
-    nrm = np.ascontiguousarray(np.asarray(normals, dtype=np.float64)[idx])
+    if receivers is None:
+        pos, nrm = v32, np.ascontiguousarray(normals, dtype=np.float64)
+    else:
+        idx = np.asarray(receivers, dtype=np.int64)
+        pos = np.ascontiguousarray(v32[idx])
+        nrm = np.ascontiguousarray(np.asarray(normals, dtype=np.float64)[idx])
+    order = np.ascontiguousarray(morton_order(pos), dtype=np.int64)
     n_recv = len(pos)
     bits = np.zeros((n_recv, words_per_vertex(len(x))), dtype=np.uint32)
     totals: dict = {}
@@ -238,13 +240,10 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
     with progress_bar(f"tracing ({method})", n_recv, enabled=progress is not False) as update:
         for r0 in range(0, n_recv, chunk):
             r1 = min(n_recv, r0 + chunk)
-            s = _core.trace(grid, pos, nrm, x, bits, r0, r1, tmax, scale, None, None, method, int(threads))
+            s = _core.trace(grid, pos, nrm, x, bits, r0, r1, tmax, scale, None, None, method, int(threads), order)
             for k, val in s.items():
                 totals[k] = totals.get(k, 0) + val
             update(r1)
-    out = np.empty_like(bits)
-    out[order] = bits
-    bits = out
     t2 = time.perf_counter()
     totals.update(seconds_build=(t1 - t0) if method == "grid" else 0.0, seconds_trace=t2 - t1,
                   cell_size=math.ldexp(grid.cell_size, e2), occupied_cells=grid.occupied_cells, grid_entries=grid.entries)

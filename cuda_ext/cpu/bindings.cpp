@@ -53,7 +53,8 @@ Receivers receivers(const HostGrid& g, const In<float, 3>& pos, const In<double,
                     const In<double, 3>& dirs, float tmax, float scale,
                     const std::optional<In1<int32_t>>& exclude,
                     const std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>>& mask,
-                    const Bits& bits, int64_t r0, int64_t r1) {
+                    const Bits& bits, int64_t r0, int64_t r1,
+                    const std::optional<In1<int64_t>>& order) {
   Receivers in;
   in.count = (int64_t)pos.shape(0);
   if ((int64_t)nrm.shape(0) != in.count) throw std::invalid_argument("normals: expected one per receiver");
@@ -82,6 +83,16 @@ Receivers receivers(const HostGrid& g, const In<float, 3>& pos, const In<double,
     if ((int64_t)mask->shape(0) != in.count || (int)mask->shape(1) != W)
       throw std::invalid_argument("mask: expected the shape of bits");
     in.mask = mask->data();
+  }
+  if (order) {
+    if ((int64_t)order->shape(0) != in.count) throw std::invalid_argument("order: expected one index per receiver");
+    std::vector<uint8_t> seen(in.count, 0);
+    for (int64_t i = 0; i < in.count; ++i) {
+      const int64_t r = order->data()[i];
+      if (r < 0 || r >= in.count || seen[r]) throw std::invalid_argument("order: not a permutation of the receivers");
+      seen[r] = 1;
+    }
+    in.order = order->data();
   }
   (void)g;
   return in;
@@ -134,8 +145,8 @@ NB_MODULE(_core, m) {
         [](const HostGrid& g, In<float, 3> pos, In<double, 3> nrm, In<double, 3> dirs, Bits bits,
            int64_t r0, int64_t r1, float tmax, float scale, std::optional<In1<int32_t>> exclude,
            std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>> mask,
-           std::string method, int threads) {
-          Receivers in = receivers(g, pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1);
+           std::string method, int threads, std::optional<In1<int64_t>> order) {
+          Receivers in = receivers(g, pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
           Method me;
           if (method == "grid") me = Method::Grid;
           else if (method == "brute") me = Method::Brute;
@@ -148,14 +159,16 @@ NB_MODULE(_core, m) {
           return stats_dict(s);
         },
         "grid"_a, "positions"_a, "normals"_a, "directions"_a, "bits"_a, "r0"_a, "r1"_a, "tmax"_a,
-        "scale"_a, "exclude"_a = nb::none(), "mask"_a = nb::none(), "method"_a = "grid", "threads"_a = 0);
+        "scale"_a, "exclude"_a = nb::none(), "mask"_a = nb::none(), "method"_a = "grid", "threads"_a = 0,
+        "order"_a = nb::none());
 
   m.def("retrace",
         [](const HostGrid& g, In<float, 3> pos, In<double, 3> nrm, In<double, 3> dirs, Bits bits,
            In1<uint8_t> moved, int64_t r0, int64_t r1, float tmax, float scale,
            std::optional<In1<int32_t>> exclude,
-           std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>> mask, int threads) {
-          Receivers in = receivers(g, pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1);
+           std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>> mask, int threads,
+           std::optional<In1<int64_t>> order) {
+          Receivers in = receivers(g, pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
           if ((int64_t)moved.shape(0) != in.count) throw std::invalid_argument("moved: expected one flag per receiver");
           std::vector<uint64_t> changed;
           TraceStats s;
@@ -166,7 +179,8 @@ NB_MODULE(_core, m) {
           return nb::make_tuple(stats_dict(s), changed);
         },
         "grid"_a, "positions"_a, "normals"_a, "directions"_a, "bits"_a, "moved"_a, "r0"_a, "r1"_a,
-        "tmax"_a, "scale"_a, "exclude"_a = nb::none(), "mask"_a = nb::none(), "threads"_a = 0);
+        "tmax"_a, "scale"_a, "exclude"_a = nb::none(), "mask"_a = nb::none(), "threads"_a = 0,
+        "order"_a = nb::none());
 
   m.def("cuda_info", []() {
     CudaInfo ci = cuda_info();

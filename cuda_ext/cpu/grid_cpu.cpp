@@ -255,21 +255,28 @@ bool HostGrid::set_occupied(int x, int y, int z) {
 // count as occupied, so that the field never claims more empty space than there is.
 void HostGrid::refresh_distance(const int* lo, const int* hi, int threads) {
   if (dist_.empty()) return;
-  const int K = kMaxSkip;
-  int r0[3], r1[3], s0[3], s1[3], rd[3], sd[3];
+  int r0[3], r1[3];
   for (int a = 0; a < 3; ++a) {
     r0[a] = std::max(lo[a] - olo_[a], 0);
     r1[a] = std::min(hi[a] - olo_[a], odims_[a] - 1);
     if (r0[a] > r1[a]) return;
+  }
+  chessboard_transform(dist_.data(), odims_, r0, r1, threads);
+}
+
+void chessboard_transform(uint8_t* field, const int* dims, const int* r0, const int* r1, int threads) {
+  const int K = kMaxSkip;
+  int s0[3], s1[3], rd[3], sd[3];
+  for (int a = 0; a < 3; ++a) {
     s0[a] = std::max(r0[a] - K, 0);
-    s1[a] = std::min(r1[a] + K, odims_[a] - 1);
+    s1[a] = std::min(r1[a] + K, dims[a] - 1);
     rd[a] = r1[a] - r0[a] + 1;
     sd[a] = s1[a] - s0[a] + 1;
   }
-  const int nx = odims_[0], ny = odims_[1], nz = odims_[2];
+  const int nx = dims[0], ny = dims[1], nz = dims[2];
   auto occ = [&](int x, int y, int z) {
     if (x < 0 || y < 0 || z < 0 || x >= nx || y >= ny || z >= nz) return true;
-    return dist_[field_index(x, y, z, odims_)] == 0;
+    return field[field_index(x, y, z, dims)] == 0;
   };
   const int nt = threads > 0 ? threads : omp_get_max_threads();
   // pass x: rows of S (y, z), cells of R along x
@@ -325,7 +332,7 @@ void HostGrid::refresh_distance(const int* lo, const int* hi, int threads) {
   for (int z = 0; z < rd[2]; ++z)
     for (int y = 0; y < rd[1]; ++y)
       for (int x = 0; x < rd[0]; ++x)
-        dist_[field_index(r0[0] + x, r0[1] + y, r0[2] + z, odims_)] = d3[((size_t)z * rd[1] + y) * rd[0] + x];
+        field[field_index(r0[0] + x, r0[1] + y, r0[2] + z, dims)] = d3[((size_t)z * rd[1] + y) * rd[0] + x];
 }
 
 GridView HostGrid::view() const {
@@ -352,12 +359,15 @@ GridView HostGrid::dirty_view() const {
   g.keys = dirty_table_.data();
   g.mask = dirty_mask_;
   g.start = g.count = g.tri_index = nullptr;
-  g.dist = nullptr;
+  g.dist = dirty_dist_.empty() ? nullptr : dirty_dist_.data();
+  for (int a = 0; a < 3; ++a) g.odims[a] = ddims_[a], g.olo[a] = dolo_[a];
   return g;
 }
 
 void HostGrid::clear_dirty() {
   dirty_keys_.clear();
+  dirty_dist_.clear();
+  for (int a = 0; a < 3; ++a) ddims_[a] = 0, dolo_[a] = 0;
   dirty_table_.assign(16, kEmptyKey);
   dirty_mask_ = 15;
   for (int a = 0; a < 3; ++a) dlo_[a] = 0, dhi_[a] = -1;
@@ -598,7 +608,35 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     dirty_table_[h] = dirty_keys_[c];
     for (int a = 0; a < 3; ++a) dlo_[a] = std::min(dlo_[a], xyz[a]), dhi_[a] = std::max(dhi_[a], xyz[a]);
   }
+  build_dirty_distance(threads);
   return m;
+}
+
+void HostGrid::build_dirty_distance(int threads) {
+  // the distance field of the dirty set over its box (plus a margin): rays that cannot meet a
+  // dirty cell are found by skipping through it, as occluded_grid skips empty space
+  dirty_dist_.clear();
+  for (int a = 0; a < 3; ++a) ddims_[a] = 0, dolo_[a] = dlo_[a];
+  if (dirty_keys_.empty()) return;
+  uint64_t total = 1;
+  for (int a = 0; a < 3; ++a) {
+    dolo_[a] = dlo_[a] - 1;
+    ddims_[a] = (dhi_[a] - dlo_[a] + 3 + 3) & ~3;
+    total *= (uint64_t)ddims_[a];
+  }
+  if (total > (1ull << 26)) {
+    for (int a = 0; a < 3; ++a) ddims_[a] = 0;
+    return;
+  }
+  dirty_dist_.assign(total, (uint8_t)kMaxSkip);
+  for (uint64_t k : dirty_keys_) {
+    int c[3];
+    key_cell(k, c);
+    dirty_dist_[field_index(c[0] - dolo_[0], c[1] - dolo_[1], c[2] - dolo_[2], ddims_)] = 0;
+  }
+  const int r0[3] = {0, 0, 0};
+  const int r1[3] = {ddims_[0] - 1, ddims_[1] - 1, ddims_[2] - 1};
+  chessboard_transform(dirty_dist_.data(), ddims_, r0, r1, threads);
 }
 
 }  // namespace sdprt

@@ -79,13 +79,20 @@ class HostGrid {
   std::vector<uint8_t> dist_;
   int olo_[3] = {0, 0, 0}, odims_[3] = {0, 0, 0};
 
+  void build_dirty_distance(int threads);
   std::vector<uint64_t> dirty_keys_;
+  std::vector<uint8_t> dirty_dist_;
+  int dolo_[3] = {0, 0, 0}, ddims_[3] = {0, 0, 0};
   std::vector<uint64_t> dirty_table_;
   uint32_t dirty_mask_ = 0;
   int dlo_[3] = {0, 0, 0}, dhi_[3] = {-1, -1, -1};
 
   GridBuildStats stats_;
 };
+
+// Chessboard distance (capped at kMaxSkip) to the nearest zero cell, recomputed over the cells
+// [r0, r1] of a brick-layout field of dimensions dims; cells outside the field count as zero.
+void chessboard_transform(uint8_t* field, const int* dims, const int* r0, const int* r1, int threads);
 
 float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi);
 

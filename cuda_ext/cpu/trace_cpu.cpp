@@ -4,6 +4,9 @@
 
 #include <sdprt/trace.h>
 
+#include <algorithm>
+#include <cmath>
+
 namespace sdprt {
 
 void TraceStats::add(const TraceStats& o) {
@@ -46,7 +49,8 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
     TraceStats st;
     TraceCounters cnt;
 #pragma omp for schedule(dynamic, 16) nowait
-    for (int64_t r = r0; r < r1; ++r) {
+    for (int64_t i = r0; i < r1; ++i) {
+      const int64_t r = in.order ? in.order[i] : i;
       const double* n = in.nrm + 3 * r;
       const V3 o = receiver_origin(in.pos + 3 * r, n, in.scale);
       const int ex = in.exclude ? in.exclude[r] : -1;
@@ -78,6 +82,18 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
   const RayTracer tracer{grid.view(), Method::Grid, (uint32_t)grid.n_faces()};
   const GridView dirty = grid.dirty_view();
   const bool any_dirty = grid.has_dirty();
+  // bounding sphere of the dirty cells' box, in world units
+  double dc[3] = {0, 0, 0}, dr = 0;
+  if (any_dirty) {
+    double half2 = 0;
+    for (int a = 0; a < 3; ++a) {
+      const double lo = (double)dirty.origin[a] + (double)dirty.lo[a] * dirty.cell;
+      const double hi = (double)dirty.origin[a] + (double)(dirty.hi[a] + 1) * dirty.cell;
+      dc[a] = 0.5 * (lo + hi);
+      half2 += 0.25 * (hi - lo) * (hi - lo);
+    }
+    dr = sqrt(half2);
+  }
   std::vector<V3> dirf(in.n_dirs);
   for (int k = 0; k < in.n_dirs; ++k)
     dirf[k] = V3{(float)in.dirs[3 * k], (float)in.dirs[3 * k + 1], (float)in.dirs[3 * k + 2]};
@@ -89,9 +105,10 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     TraceStats st;
     TraceCounters cnt;
     std::vector<uint64_t>& mine = changed_by_thread[omp_get_thread_num()];
-    // static schedule: thread i owns a contiguous range, so the lists concatenate in order
-#pragma omp for schedule(static)
-    for (int64_t r = r0; r < r1; ++r) {
+    // dynamic: the receivers that moved (all their rays) cluster, and would load one thread
+#pragma omp for schedule(dynamic, 16)
+    for (int64_t i = r0; i < r1; ++i) {
+      const int64_t r = in.order ? in.order[i] : i;
       const bool full = moved && moved[r];
       if (!full && !any_dirty) {
         for (int k = 0; k < in.n_dirs; ++k) {
@@ -105,6 +122,7 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
       const V3 o = receiver_origin(in.pos + 3 * r, n, in.scale);
       const int ex = in.exclude ? in.exclude[r] : -1;
       const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
+      const ConeFilter cone = make_cone_filter(o, dc, dr);
       for (int w = 0; w < W; ++w) {
         const uint32_t old = bits[(size_t)r * W + w];
         uint32_t word = full ? 0u : old;
@@ -112,7 +130,10 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
         for (int k = 32 * w; k < k1; ++k) {
           if (!in_front(n, in.dirs + 3 * k)) { ++st.rays_skipped_hemisphere; continue; }
           if (m && !get_bit(m, k)) { ++st.rays_skipped_mask; word &= ~bit_mask(k); continue; }
-          if (!full && !crosses_cells(dirty, o, dirf[k], in.tmax)) { ++st.rays_skipped_clean; continue; }
+          if (!full && (!cone_may_reach(cone, in.dirs + 3 * k) || !crosses_cells(dirty, o, dirf[k], in.tmax))) {
+            ++st.rays_skipped_clean;
+            continue;
+          }
           ++st.rays_traced;
           if (tracer.occluded(o, dirf[k], in.tmax, ex, cnt)) word &= ~bit_mask(k);
           else word |= bit_mask(k);
@@ -130,8 +151,10 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
 #pragma omp critical
     total.add(st);
   }
-  if (changed)
+  if (changed) {
     for (auto& v : changed_by_thread) changed->insert(changed->end(), v.begin(), v.end());
+    std::sort(changed->begin(), changed->end());
+  }
   return total;
 }
 

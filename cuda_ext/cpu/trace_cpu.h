@@ -18,6 +18,9 @@ struct Receivers {
   float scale = 1.f;             // largest coordinate magnitude of the receivers' object
   const int32_t* exclude = nullptr;  // per receiver: object whose triangles do not occlude it
   const uint32_t* mask = nullptr;    // R x W: only rays whose bit is set here are traced
+  // order in which receivers are processed (a permutation of [0, R), e.g. Z-order): neighbours
+  // in space run one after another and share cache lines; results do not depend on it
+  const int64_t* order = nullptr;
 };
 
 struct TraceStats {
@@ -34,7 +37,7 @@ struct TraceStats {
 
 enum class Method { Brute, Grid };
 
-// Full trace of receivers [r0, r1): writes their words of `bits` (R x W).
+// Full trace of the receivers order[r0..r1) (or [r0, r1)): writes their words of `bits` (R x W).
 TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, int64_t r0,
                       int64_t r1, uint32_t* bits, int threads);
 

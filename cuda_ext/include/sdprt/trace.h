@@ -109,10 +109,44 @@ SDPRT_HD bool crosses_cells(const GridView& d, V3 org, V3 dir, float tmax) {
   if (d.hi[0] < d.lo[0]) return false;
   DdaState s = dda_begin(d, d.lo, d.hi, org, dir, tmax);
   if (!s.alive) return false;
-  do {
-    if (find_slot(d.keys, d.mask, s.c[0], s.c[1], s.c[2]) >= 0) return true;
-  } while (dda_step(d, s, org));
-  return false;
+  const float cell_t = d.cell / max_(max_(absf(dir.x), absf(dir.y)), absf(dir.z));
+  for (;;) {
+    const int e = empty_distance(d, s.c[0], s.c[1], s.c[2]);  // the set's own distance field
+    if (e == 0) {
+      if (find_slot(d.keys, d.mask, s.c[0], s.c[1], s.c[2]) >= 0) return true;
+    } else if (e >= 2) {
+      if (dda_jump(d, s, org, dir, s.t + (float)(e - 1) * cell_t)) continue;
+      return false;
+    }
+    if (!dda_step(d, s, org)) return false;
+  }
+}
+
+// A cheap conservative filter before crosses_cells: the cone of directions from `org` that can
+// reach a sphere (centre c, radius r) holding the dirty cells. Receivers inside it keep every ray.
+struct ConeFilter {
+  double ax, ay, az;  // unit axis toward the centre
+  double cos_half;    // rays with dir . axis below this miss the sphere
+  bool all;           // the origin is inside (or near) the sphere: no filtering
+};
+
+SDPRT_HD ConeFilter make_cone_filter(V3 org, const double* c, double r) {
+  ConeFilter f;
+  const double vx = c[0] - (double)org.x, vy = c[1] - (double)org.y, vz = c[2] - (double)org.z;
+  const double L = sqrt(vx * vx + vy * vy + vz * vz);
+  const double rr = r * 1.001 + 1e-30;  // margin: the test must never drop a ray that meets the box
+  f.all = !(L > rr * 1.0001);
+  if (f.all) return f;
+  f.ax = vx / L;
+  f.ay = vy / L;
+  f.az = vz / L;
+  f.cos_half = sqrt(L * L - rr * rr) / L - 1e-9;
+  return f;
+}
+
+SDPRT_HD bool cone_may_reach(const ConeFilter& f, const double* d) {
+  if (f.all) return true;
+  return d[0] * f.ax + d[1] * f.ay + d[2] * f.az >= f.cos_half;
 }
 
 // The ray of receiver (p, n) toward node x, as both backends build it.
