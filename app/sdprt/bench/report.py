@@ -13,19 +13,23 @@ from pathlib import Path
 
 import numpy as np
 
-from . import accuracy, methods, scaling, skip
+from . import accuracy, incremental, methods, scaling, skip
 from .common import Meshes, find_shared, loglog_slope
+
+SECTIONS = ("accuracy", "methods", "embree", "scaling", "skip", "incremental")
 
 QUICK = dict(acc={"spot": dict(ts=(5, 9, 15, 21, 31, 45, 60), seeds=(0, 1, 2), radiance=True),
                   "stanford-bunny": dict(ts=(9, 21), seeds=(0,), radiance=False)},
              whole=("spot", "stanford-bunny", "buddha-100k"), whole_repeat=3,
              side=("spot",), brute_subset=200, gl_res=(32, 64, 128), gl_subset=400,
-             faces_subdiv=(1,), face_receivers=3000, skip_frames=3, skip_seconds=40.0)
+             faces_subdiv=(1,), face_receivers=3000, skip_frames=3, skip_seconds=40.0,
+             incremental=("stanford-bunny",))
 FULL = dict(acc={m: dict(ts=(3, 5, 7, 9, 11, 15, 21, 25, 31, 37, 45, 51, 60), seeds=(0, 1, 2, 3, 4),
                          radiance=m != "buddha-100k") for m in ("spot", "stanford-bunny", "buddha-100k")},
             whole=("spot", "stanford-bunny", "buddha-100k"), whole_repeat=3,
             side=("spot", "stanford-bunny"), brute_subset=300, gl_res=(32, 64, 128, 256), gl_subset=None,
-            faces_subdiv=(1, 2), face_receivers=5000, skip_frames=20, skip_seconds=300.0)
+            faces_subdiv=(1, 2), face_receivers=5000, skip_frames=20, skip_seconds=300.0,
+            incremental=("stanford-bunny", "buddha-100k"))
 
 
 def log(msg: str) -> None:
@@ -63,50 +67,64 @@ def main(args) -> int:
     res: dict = {"mode": "quick" if args.quick else "full", "shared": os.path.relpath(shared) if shared else None,
                  "machine": machine()}
     log(f"sdprt bench ({res['mode']}), shared data: {shared}")
+    only = set(getattr(args, "only", None) or SECTIONS)
+    res["sections"] = sorted(only)
 
-    log("[1/5] run time against error")
+    log("[1/6] run time against error")
     res["accuracy"] = {}
-    for name, c in cfg["acc"].items():
+    for name, c in (cfg["acc"].items() if "accuracy" in only else ()):
         m = meshes.get(name)
         if m is None:
             continue
         ref = meshes.reference_ao(name)
         res["accuracy"][name] = accuracy.run_mesh(m, ref, c["ts"], c["seeds"], c["radiance"], log)
 
-    log("[2/5] methods side by side")
+    log("[2/6] methods side by side")
     res["whole"] = [methods.whole_bakes(m, 21, cfg["whole_repeat"], log)
-                    for m in (meshes.get(n) for n in cfg["whole"]) if m is not None]
+                    for m in (meshes.get(n) for n in (cfg["whole"] if only & {"methods", "embree"} else ()))
+                    if m is not None]
     whole_by = {r["mesh"]: r for r in res["whole"]}
     res["methods"] = []
-    for name in cfg["side"]:
+    for name in (cfg["side"] if "methods" in only else ()):
         m = meshes.get(name)
         if m is not None:
             res["methods"] += methods.side_by_side(m, 21, cfg["brute_subset"], cfg["gl_res"], cfg["gl_subset"],
                                                    3, whole_by.get(name), log)
 
-    log("[3/5] scaling")
+    log("[3/6] scaling")
     res["scaling_work"] = []
     for name, a in res["accuracy"].items():
         for r in a["rows"]:
             if r["family"] == "design":
                 res["scaling_work"].append({"mesh": name, "t": r["t"], "N": r["N"], "VN": a["vertices"] * r["N"],
                                             "rays": r["rays_traced"], "seconds": r["seconds"]})
-    face_meshes = [m for m in (meshes.get("stanford-bunny"), meshes.get("buddha-100k")) if m is not None]
-    buddha = meshes.get("buddha-100k")
+    face_meshes = [m for m in (meshes.get("stanford-bunny"), meshes.get("buddha-100k")) if m is not None] \
+        if "scaling" in only else []
+    buddha = meshes.get("buddha-100k") if "scaling" in only else None
     if buddha is not None:
         for k in cfg["faces_subdiv"]:
             log(f"  subdividing buddha-100k x{4 ** k}")
             face_meshes.append(scaling.subdivided(buddha, k))
-    res["scaling_faces"] = scaling.against_faces(face_meshes, 21, cfg["face_receivers"], 1, log)
+    res["scaling_faces"] = scaling.against_faces(face_meshes, 21, cfg["face_receivers"], 1, log) if face_meshes else []
     del face_meshes
 
-    log("[4/5] skip rules per shipped scene")
+    log("[4/6] skip rules per shipped scene")
     ok, why = skip.available()
-    res["skip"] = skip.run(cfg["skip_frames"], cfg["skip_seconds"], log) if ok else {"not_available": why}
+    if "skip" not in only:
+        res["skip"] = []
+    else:
+        res["skip"] = skip.run(cfg["skip_frames"], cfg["skip_seconds"], log) if ok else {"not_available": why}
+
+    log("[5/6] incremental update against a full rebake, by moved fraction")
+    res["incremental"] = []
+    for name in (cfg["incremental"] if "incremental" in only else ()):
+        m = meshes.get(name)
+        if m is not None:
+            res["incremental"] += incremental.run(m, log=log)
 
     res["missing"] = meshes.missing
     res["seconds_total"] = time.perf_counter() - t_start
-    log("[5/5] plots and report")
+    log("[6/6] plots and report")
     res["plots"] = make_plots(res, out)
     (out / "results.json").write_text(json.dumps(res, indent=1, default=_json_default))
     (out / "report.md").write_text(render_markdown(res))
@@ -177,6 +195,12 @@ def _family_at(summary, fam, n):
 
 
 def accuracy_section(res) -> list[str]:
+    if not res["accuracy"]:
+        return []
+    return _accuracy_section(res)
+
+
+def _accuracy_section(res) -> list[str]:
     L = ["## Run time against error", "",
          "Point sets at equal N: Womersley t-designs, spherical Fibonacci, seeded uniform random points "
          "(errors of random points are the mean over the seeds). Visibility by sdprt cpu; time is grid "
@@ -287,6 +311,12 @@ def methods_section(res) -> list[str]:
 
 
 def scaling_section(res) -> list[str]:
+    if not res["scaling_work"] and not res["scaling_faces"]:
+        return []
+    return _scaling_section(res)
+
+
+def _scaling_section(res) -> list[str]:
     L = ["## Scaling", ""]
     by = {}
     for r in res["scaling_work"]:
@@ -313,6 +343,8 @@ def scaling_section(res) -> list[str]:
 def skip_section(res) -> list[str]:
     L = ["## Skip rules per shipped scene", ""]
     sk = res["skip"]
+    if not sk:
+        return []
     if isinstance(sk, dict):
         L.append(f"Not available: {sk['not_available']}")
         return L + [""]
@@ -356,4 +388,23 @@ def render_markdown(res) -> str:
     L += scaling_section(res)
     L += [f"![scaling](scaling.png)", ""] if "scaling.png" in res["plots"] else []
     L += skip_section(res)
+    L += incremental_section(res)
     return "\n".join(L) + "\n"
+
+
+def incremental_section(res) -> list[str]:
+    rows = res.get("incremental") or []
+    if not rows:
+        return []
+    L = ["## Incremental update against a full rebake", "",
+         "A compact patch of the mesh (the given fraction of its triangles) bulges out along its normals by 1% "
+         "of the bounding-box diagonal; one incremental step from the rest state against a full bake of the "
+         "moved state, cpu backend (CUDA has no incremental path yet). '= full' checks the bits.", "",
+         incremental.table(rows), ""]
+    at5 = [r for r in rows if abs(r["fraction"] - 0.05) < 1e-9]
+    for r in at5:
+        verdict = "meets" if r["cost_ratio_ms"] <= 0.05 else "misses"
+        L.append(f"Moving {r['moved_fraction']:.1%} of {r['mesh']} costs {r['cost_ratio_ms']:.1%} of a rebake's time "
+                 f"and {r['cost_ratio_rays']:.1%} of its rays: this {verdict} the goal of 5%.")
+    L.append("")
+    return L
