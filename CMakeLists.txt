@@ -45,7 +45,7 @@ if(SDPRT_HAVE_CUDA)
   target_compile_options(_core PRIVATE
     $<$<COMPILE_LANGUAGE:CUDA>:-fmad=false --expt-relaxed-constexpr -lineinfo -Xcompiler=-fPIC>)
 else()
-  nanobind_add_module(_core NB_STATIC NOSTRIP ${SDPRT_CPU_SOURCES} cuda_ext/cuda/stubs.cpp)
+  nanobind_add_module(_core NB_STATIC ${SDPRT_CPU_SOURCES} cuda_ext/cuda/stubs.cpp)
 endif()
 target_include_directories(_core PRIVATE cuda_ext/include)
 target_link_libraries(_core PRIVATE OpenMP::OpenMP_CXX)
