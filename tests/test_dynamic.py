@@ -12,7 +12,6 @@ from conftest import random_rotation
 from sdprt import designs
 from sdprt.dynamic import DynamicScene
 from sdprt.scene import load_scene
-from sdprt.scene.model import Material, SceneObject
 
 
 class Scripted:
@@ -53,7 +52,6 @@ class ScriptedObject:
 
 
 def random_motion(mesh, seed, rigid_prob=0.5, deform_prob=0.5, static=False):
-    rng = np.random.default_rng(seed)
     table = {}
     base = np.asarray(mesh.vertices, float)
 

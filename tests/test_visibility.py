@@ -1,7 +1,6 @@
 """Exactness and accuracy of the CPU visibility backends (issue 3, DESIGN.md invariants 1, 3, 5)."""
 
 import json
-import math
 import subprocess
 import sys
 

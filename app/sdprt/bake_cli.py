@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -43,21 +41,11 @@ def _points(args):
 
 
 def write_npz_atomic(path: Path, **arrays) -> None:
-    """Write to a temporary file in the same folder and rename it into place: an interrupted
-    write never leaves a corrupt file under the final name."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez_compressed(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    """An .npz that appears whole or not at all (sdprt.atomic)."""
+    from .atomic import atomic_file
+
+    with atomic_file(path) as fh:
+        np.savez_compressed(fh, **arrays)
 
 
 def _is_scene(inp: str) -> bool:

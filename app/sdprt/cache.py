@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import math
 import os
-import tempfile
 import zipfile
 from pathlib import Path
 
@@ -83,19 +82,10 @@ def save_bits(key: str, bits: np.ndarray) -> Path:
     p = path_for(key)
     p.parent.mkdir(parents=True, exist_ok=True)
     bits = np.ascontiguousarray(bits, dtype=np.uint32)
-    fd, tmp = tempfile.mkstemp(prefix=".bits-", suffix=".npz.tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, format=np.array(FORMAT), key=np.array(key), checksum=np.array(_checksum(bits)), bits=bits)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    from .atomic import atomic_file
+
+    with atomic_file(p, prefix=".bits-") as fh:
+        np.savez(fh, format=np.array(FORMAT), key=np.array(key), checksum=np.array(_checksum(bits)), bits=bits)
     return p
 
 

@@ -13,7 +13,6 @@ each frame (`set_geometry`) and only the changed visibility words are uploaded (
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
