@@ -107,7 +107,17 @@ def _open_window(size, title):
     return win
 
 
+BACKEND_CHOICES = ("cpu", "brute", "cuda", "gl-depth", "auto")
+
+
 class Viewer:
+    def _backend_ok(self, name: str) -> bool:
+        if not hasattr(self, "_backend_status"):
+            from .backend_info import status
+
+            self._backend_status = {n: (n == "auto" or status(n)["available"]) for n in BACKEND_CHOICES}
+        return self._backend_status[name]
+
     def __init__(self, spec=None, size=(1280, 720), mode="diffuse", env=None, t=21, backend="cpu",
                  max_distance=math.inf, rotation_speed=20.0, use_cache=True, record_dir=".", record_fps=30.0,
                  speed=1.0, playing=True):
@@ -406,7 +416,12 @@ class Viewer:
         changed, i = imgui.combo("order t", i, [str(t) for t in T_CHOICES])
         if changed:
             self.set_points_t(T_CHOICES[i])
-        imgui.text(f"backend: {s.backend}")
+        names = list(BACKEND_CHOICES)
+        bi = names.index(s.backend) if s.backend in names else 0
+        labels = [n if self._backend_ok(n) else f"{n} (unavailable)" for n in names]
+        changed, bi = imgui.combo("backend", bi, labels)
+        if changed and self._backend_ok(names[bi]):
+            s.backend = names[bi]  # used by the next bake ('rebake')
         mi = MODES.index(r.mode)
         changed, mi = imgui.combo("mode", mi, list(MODES))
         if changed:
