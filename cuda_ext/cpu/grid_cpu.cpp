@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <parallel/algorithm>
 #include <stdexcept>
@@ -30,6 +31,12 @@ size_t next_pow2(size_t x) {
 }
 
 int thread_count(int threads) { return threads > 0 ? threads : omp_get_max_threads(); }
+
+std::string fmt_g(double x) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%.4g", x);
+  return b;
+}
 
 constexpr double kMaxCellsPerAxis = 1 << 19;  // keys hold 2^21 per axis; keep room to move
 
@@ -120,8 +127,8 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   origin_ = bl;
   for (int a = 0; a < 3; ++a) {
     if ((double)(bh[a] - bl[a]) / cell_ > kMaxCellsPerAxis)
-      throw std::invalid_argument("cell size " + std::to_string(cell_) +
-                                  " is too small for the extent of the mesh (more than 2^19 cells along an axis)");
+      throw std::invalid_argument("cell size " + fmt_g(cell_) + " is too small for the extent of the mesh (" +
+                                  fmt_g((double)(bh[a] - bl[a]) / cell_) + " cells along an axis; at most 2^19)");
   }
 
   // per-triangle cell ranges and counts
@@ -428,6 +435,13 @@ void HostGrid::rebuild_table(size_t min_cells) {
 int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads) {
   if (n_vertices != n_vertices_) throw std::invalid_argument("update: vertex count changed (" + std::to_string(n_vertices) + " != " + std::to_string(n_vertices_) + ")");
   const int nt = thread_count(threads);
+  // refuse before changing anything: a failed update leaves the grid as it was
+  for (int64_t i = 0; i < 3 * n_vertices; ++i) {
+    const double c = ((double)vertices[i] - (double)origin_[i % 3]) / (double)cell_;
+    if (!(std::abs(c) < kMaxCellsPerAxis))
+      throw std::invalid_argument("update: vertex " + std::to_string(i / 3) +
+                                  " moved more than 2^19 cells away from the grid's origin");
+  }
   clear_dirty();
   std::vector<uint8_t> vmoved(n_vertices, 0);
 #pragma omp parallel for num_threads(nt) schedule(static)
