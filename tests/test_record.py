@@ -258,8 +258,6 @@ def test_viewer_records_the_live_view(tmp_path):
     import shutil
     import subprocess
     import sys
-    from pathlib import Path
-
     import trimesh
     from PIL import Image
 
@@ -272,8 +270,7 @@ def test_viewer_records_the_live_view(tmp_path):
     rec_dir = tmp_path / "videos"
     rec_dir.mkdir()
     shot = tmp_path / "shot.png"
-    app = str(Path(__file__).resolve().parents[1] / "app")
-    env = dict(os.environ, PYTHONPATH=app, SDPRT_CACHE_DIR=str(tmp_path / "cache"))
+    env = dict(os.environ, SDPRT_CACHE_DIR=str(tmp_path / "cache"))
     p = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 800x600x24", sys.executable, str(script), str(mesh),
                         str(rec_dir), str(shot)], env=env, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
@@ -303,10 +300,7 @@ def test_real_sigint_exits_130_with_a_playable_file(tmp_path):
     import subprocess
     import sys
     import time
-    from pathlib import Path
-
-    app = str(Path(__file__).resolve().parents[1] / "app")
-    env = dict(os.environ, PYTHONPATH=app)
+    env = dict(os.environ)
     out = tmp_path / "long.mp4"
     p = subprocess.Popen([sys.executable, "-m", "sdprt", "record", "--out", str(out), "--seconds", "600", *SMALL],
                          env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -333,10 +327,7 @@ def test_animated_scene_moves_with_a_fixed_camera_and_light_and_is_deterministic
     import os
     import subprocess
     import sys
-    from pathlib import Path
-
-    app = str(Path(__file__).resolve().parents[1] / "app")
-    env = dict(os.environ, PYTHONPATH=app)
+    env = dict(os.environ)
     args = ["record", "default", "--seconds", "1", "--fps", "6", "--camera", "fixed", "--light-rotation", "0",
             "--size", "96x64", "--t", "5", "--quiet", "--crf", "0"]
     runs = []

@@ -7,12 +7,10 @@ import shutil
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-APP = str(Path(__file__).resolve().parents[1] / "app")
 
 SCRIPT = textwrap.dedent(r"""
     import sys, numpy as np
@@ -66,7 +64,7 @@ def test_window_opens_takes_input_and_screenshots(tmp_path):
     script = tmp_path / "drive.py"
     script.write_text(SCRIPT)
     a, b = tmp_path / "with_ui.png", tmp_path / "no_ui.png"
-    env = dict(os.environ, PYTHONPATH=APP, SDPRT_CACHE_DIR=str(tmp_path / "cache"))
+    env = dict(os.environ, SDPRT_CACHE_DIR=str(tmp_path / "cache"))
     p = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 800x600x24", sys.executable, str(script), str(mesh),
                         str(a), str(b)], env=env, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
@@ -85,7 +83,7 @@ def test_window_opens_takes_input_and_screenshots(tmp_path):
 def test_view_frames_screenshot_cli(tmp_path):
     _xvfb()
     out = tmp_path / "x.png"
-    env = dict(os.environ, PYTHONPATH=APP, SDPRT_CACHE_DIR=str(tmp_path / "cache"))
+    env = dict(os.environ, SDPRT_CACHE_DIR=str(tmp_path / "cache"))
     p = subprocess.run(["xvfb-run", "-a", sys.executable, "-m", "sdprt", "view", "--frames", "3", "--t", "5",
                         "--size", "320x240", "--screenshot", str(out)], env=env, capture_output=True, text=True,
                        timeout=300)
@@ -97,7 +95,6 @@ def test_view_frames_screenshot_cli(tmp_path):
 
 def test_without_display_points_to_render_and_record():
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    env["PYTHONPATH"] = APP
     p = subprocess.run([sys.executable, "-m", "sdprt", "view", "--frames", "1"], env=env, capture_output=True,
                        text=True, timeout=120)
     assert p.returncode == 1
@@ -154,7 +151,7 @@ def test_viewer_plays_pauses_and_scrubs_an_animated_scene(tmp_path):
     script = tmp_path / "play.py"
     script.write_text(PLAY_SCRIPT)
     shots = [tmp_path / f"{n}.png" for n in ("t0", "t4", "panel")]
-    env = dict(os.environ, PYTHONPATH=APP, SDPRT_CACHE_DIR=str(tmp_path / "cache"))
+    env = dict(os.environ, SDPRT_CACHE_DIR=str(tmp_path / "cache"))
     p = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 800x600x24", sys.executable, str(script),
                         *map(str, shots)], env=env, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
