@@ -9,7 +9,7 @@ front-hemisphere node's texel and packs the bits (bit k of vertex v in word k //
 Unlike the ray tracers this is approximate: a node is answered by the texel its direction falls in,
 i.e. by the ray through that texel's centre, so the bits can differ near silhouettes by up to half a
 texel (45° / resolution). The hemisphere test is the tracers' own float64 test, done on the host.
-Measured against the cpu bits (t = 21, spot and teapot; sdprt.bench_gl_depth): normalized-AO RMSE
+Measured against the cpu bits (t = 21, spot and teapot; sdprt.bench.gl_depth): normalized-AO RMSE
 0.006 / 0.0046 / 0.003 / 0.0023 at 32 / 64 / 128 / 256 texels per face. The default, 128, is well
 inside the goal (0.02) and costs little more than 64 on llvmpipe, where drawing the model once per
 receiver (O(V F)) dominates, not the texels.

@@ -372,7 +372,7 @@ def render_markdown(res) -> str:
     m = res["machine"]
     L = [f"# sdprt benchmark report ({res['mode']})", "",
          f"- Date: {m['date']}; CPU: {m['cpu']}, {m['cores']} cores; load average at start {_f(m['load_average_start'], '{:.2f}')}",
-         f"- Backends: " + "; ".join(f"{k}: {'yes' if v['available'] else 'no (' + v['reason'] + ')'}" for k, v in m["backends"].items()),
+         "- Backends: " + "; ".join(f"{k}: {'yes' if v['available'] else 'no (' + v['reason'] + ')'}" for k, v in m["backends"].items()),
          f"- Embree (Open3D): {m['embree']}",
          f"- Shared data: {res['shared'] or 'not found'}",
          f"- This run took {res['seconds_total']:.0f} s.", ""]
@@ -384,9 +384,9 @@ def render_markdown(res) -> str:
     L += [f"![{p}]({p})" for p in res["plots"] if p.endswith("_vs_n.png") or "vs_time" in p]
     L.append("")
     L += methods_section(res)
-    L += [f"![methods](methods.png)", ""] if "methods.png" in res["plots"] else []
+    L += ["![methods](methods.png)", ""] if "methods.png" in res["plots"] else []
     L += scaling_section(res)
-    L += [f"![scaling](scaling.png)", ""] if "scaling.png" in res["plots"] else []
+    L += ["![scaling](scaling.png)", ""] if "scaling.png" in res["plots"] else []
     L += skip_section(res)
     L += incremental_section(res)
     return "\n".join(L) + "\n"

@@ -1,7 +1,7 @@
 """Frames per second of the renderer with a rotating light (every frame recomputes the per-vertex
 radiance), headless, for the meshes given on the command line. Not a test: a measurement.
 
-    python -m sdprt.bench_render MESH [MESH ...] [--t 21] [--size 1280x720] [--frames 60]
+    python -m sdprt.bench.render MESH [MESH ...] [--t 21] [--size 1280x720] [--frames 60]
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 
 
 def bench_one(path, t: int, size, frames: int, mode: str, backend: str) -> dict:
-    from .render.session import RenderSession
+    from ..render.session import RenderSession
 
     s = RenderSession.headless(str(path), t=t, backend=backend)
     s.bake()
@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     ap.add_argument("--mode", default="diffuse")
     ap.add_argument("--backend", default="cpu")
     a = ap.parse_args(argv)
-    from .render.cli import parse_size
+    from ..render.cli import parse_size
 
     size = parse_size(a.size)
     rows = [bench_one(m, a.t, size, a.frames, a.mode, a.backend) for m in a.meshes]

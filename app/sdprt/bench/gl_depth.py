@@ -1,6 +1,6 @@
 """Benchmark of the gl-depth backend against the exact cpu bits: accuracy and cost per face resolution.
 
-    python -m sdprt.bench_gl_depth MESH [MESH ...] [--resolutions 32,64,128,256] [--t 21] [--json OUT]
+    python -m sdprt.bench.gl_depth MESH [MESH ...] [--resolutions 32,64,128,256] [--t 21] [--json OUT]
 
 For every mesh and resolution: normalized-AO RMSE and max abs error against the cpu backend on
 the same vertices, normals and nodes; the fraction of front-hemisphere bits that disagree (the
@@ -17,9 +17,9 @@ import time
 
 import numpy as np
 
-from . import designs, gl_depth
-from .mesh import load_mesh
-from .visibility import BakeResult, bake, unpack_bits
+from .. import designs, gl_depth
+from ..mesh import load_mesh
+from ..visibility import BakeResult, bake, unpack_bits
 
 COLUMNS = ("mesh", "vertices", "faces", "resolution", "ao_rmse", "ao_max_abs", "bit_disagreement",
            "ms_per_vertex", "seconds_render", "seconds_lookup", "cpu_ms_per_vertex")
@@ -77,7 +77,7 @@ def format_table(rows: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sdprt.bench_gl_depth", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m sdprt.bench.gl_depth", description=__doc__.splitlines()[0])
     ap.add_argument("meshes", nargs="+", help="mesh files (any format trimesh reads)")
     ap.add_argument("--resolutions", default="32,64,128,256", help="cube-face sizes, comma-separated")
     ap.add_argument("--t", type=int, default=21, help="strength of the spherical design (default 21)")
