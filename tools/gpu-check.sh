@@ -13,10 +13,11 @@ for c in "$SHARED" ./shared ../shared; do
 done
 OUT=${OUT:-$(mktemp -d)}
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader || true
-PY=$(command -v python3.12 || command -v python3)
-"$PY" -m venv /tmp/sdprt-venv
+PY=$(command -v python3)
+# the image's own packages (numpy, nanobind, scikit-build-core, pytest, rich) stay visible
+"$PY" -m venv --system-site-packages /tmp/sdprt-venv
 . /tmp/sdprt-venv/bin/activate
-pip install -q --no-index --find-links .whl/ scikit-build-core nanobind numpy trimesh pytest rich
+python -c "import trimesh" 2>/dev/null || pip install -q --no-index --find-links .whl/ trimesh
 export CMAKE_BUILD_PARALLEL_LEVEL=16
 ARCH=$(nvidia-smi --query-gpu=compute_cap --format=csv,noheader | head -1 | tr -d .)
 time pip install -q --no-build-isolation --no-deps --no-index -C cmake.define.CMAKE_CUDA_ARCHITECTURES="${ARCH:-90}" . 2>&1 | tail -20
