@@ -12,6 +12,7 @@ for c in "$SHARED" ./shared ../shared; do
   if [ -n "$c" ] && [ -d "$c/reference" ]; then SHARED=$c; break; fi
 done
 OUT=${OUT:-$(mktemp -d)}
+mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader || true
 # The image's python3 (a venv of its own) has numpy, nanobind, scikit-build-core, pytest and rich;
 # sdprt and trimesh go to a prefix of their own beside it.
@@ -20,10 +21,11 @@ SITE=$(python3 -c "import sysconfig; print(sysconfig.get_path('purelib', vars={'
 export PYTHONPATH="$SITE${PYTHONPATH:+:$PYTHONPATH}"
 python3 -c "import trimesh" 2>/dev/null || python3 -m pip install -q --no-index --no-deps --prefix "$PREFIX" --find-links .whl/ trimesh
 export CMAKE_BUILD_PARALLEL_LEVEL=16
-ARCH=$(nvidia-smi --query-gpu=compute_cap --format=csv,noheader | head -1 | tr -d .)
+ARCH=$( (nvidia-smi --query-gpu=compute_cap --format=csv,noheader 2>/dev/null || true) | head -1 | tr -d .)
 time python3 -m pip install -q --no-build-isolation --no-deps --no-index --prefix "$PREFIX" \
   -C cmake.define.CMAKE_CUDA_ARCHITECTURES="${ARCH:-90}" . 2>&1 | tail -20
 cd /tmp
+set +e  # report both the tests and the benchmark, whatever the tests say
 python3 -c "import sdprt; print(sdprt.__file__, sdprt.backends()['cuda'])"
 SDPRT_SHARED=$(cd "$OLDPWD" && cd "$SHARED" && pwd) python3 -m pytest "$OLDPWD/tests/test_cuda.py" -q -m gpu -p no:cacheprovider --rootdir "$OLDPWD" 2>&1 | tee "$OUT/gpu-tests.log" | tail -15
 python3 -m sdprt.bench.gpu --shared "$(cd "$OLDPWD" && cd "$SHARED" && pwd)" --json "$OUT/gpu-bench.json" 2>&1 | tee "$OUT/gpu-bench.log" | tail -12

@@ -68,6 +68,12 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path)
     ap.add_argument("--no-cpu", action="store_true")
     a = ap.parse_args(argv)
+    from ..backend_info import status
+
+    st = status("cuda")
+    if not st["available"]:
+        print(f"GPU benchmark not run: {st['reason']}")
+        return 2
     rows = run(a.shared, cpu_check=not a.no_cpu)
     if rows:
         print(f"\nGPU: {rows[0]['device']}\n" + table(rows))
