@@ -25,6 +25,17 @@ def shared():
 
 
 @pytest.fixture(scope="session")
+def ctx():
+    """One headless OpenGL 4.3 context for the session (EGL); its objects live with the process."""
+    from sdprt.render.engine import headless_context
+
+    try:
+        return headless_context()
+    except RuntimeError as e:
+        pytest.skip(f"no headless OpenGL 4.3: {e}")
+
+
+@pytest.fixture(scope="session")
 def t21():
     from sdprt import designs
 

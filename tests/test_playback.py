@@ -12,15 +12,6 @@ from sdprt import lighting
 from sdprt.visibility import unpack_bits
 
 
-@pytest.fixture(scope="module")
-def ctx():
-    from sdprt.render.engine import headless_context
-
-    try:
-        c = headless_context()
-    except RuntimeError as e:
-        pytest.skip(f"no headless OpenGL 4.3: {e}")
-    return c
 
 
 def session(ctx, name, t=7):

@@ -6,22 +6,12 @@ pinhole rasterization."""
 import math
 
 import numpy as np
-import pytest
 
 from sdprt import designs, lighting
 from sdprt.render import OffscreenTarget, OrbitCamera, Renderer, build_stage
 from sdprt.visibility import bake, unpack_bits
 
 
-@pytest.fixture(scope="module")
-def ctx():
-    from sdprt.render.engine import headless_context
-
-    try:
-        c = headless_context()
-    except RuntimeError as e:
-        pytest.skip(f"no headless OpenGL 4.3: {e}")
-    return c  # released with the process: renderers made in the tests still hold its objects
 
 
 def sphere(subdiv=3, radius=1.0, center=(0, 0, 0)):

@@ -31,15 +31,9 @@ PYRENDER = textwrap.dedent("""
 """)
 
 
-def test_silhouette_and_depth_agree_with_pyrender(tmp_path):
+def test_silhouette_and_depth_agree_with_pyrender(tmp_path, ctx):
     pytest.importorskip("pyrender")
     from sdprt.mesh import load_mesh
-    from sdprt.render.engine import headless_context
-
-    try:
-        ctx = headless_context()
-    except RuntimeError as e:
-        pytest.skip(f"no headless OpenGL 4.3: {e}")
     mesh = load_mesh(resource_path("scenes", "meshes/spot.obj"))
     st = build_stage(mesh.vertices, mesh.faces, mesh.normals, plane=False)
     from sdprt.visibility import BakeResult

@@ -291,14 +291,8 @@ def test_extreme_dynamic_range_light_at_nodes_is_finite_and_non_negative(t):
 
 
 @pytest.fixture(scope="module")
-def gl():
-    from sdprt.render.engine import headless_context
-
-    try:
-        c = headless_context()
-    except RuntimeError as e:
-        pytest.skip(f"no headless OpenGL 4.3: {e}")
-    return c
+def gl(ctx):
+    return ctx
 
 
 def _small_stage():

@@ -36,6 +36,16 @@ void require_finite(const T* p, size_t n, const char* what) {
                                   std::to_string(i / 3));
 }
 
+void require_mesh(const In<float, 3>& vertices, const In<int32_t, 3>& faces) {
+  const int64_t nv = (int64_t)vertices.shape(0), nf = (int64_t)faces.shape(0);
+  require_finite(vertices.data(), vertices.size(), "vertices");
+  const int32_t* f = faces.data();
+  for (int64_t i = 0; i < 3 * nf; ++i)
+    if (f[i] < 0 || f[i] >= nv)
+      throw std::invalid_argument("faces: index " + std::to_string(f[i]) + " at face " + std::to_string(i / 3) +
+                                  " is out of range for " + std::to_string(nv) + " vertices");
+}
+
 nb::dict stats_dict(const TraceStats& s) {
   nb::dict d;
   d["rays_traced"] = s.rays_traced;
@@ -108,12 +118,8 @@ NB_MODULE(_core, m) {
            [](HostGrid* self, In<float, 3> vertices, In<int32_t, 3> faces,
               std::optional<In1<int32_t>> objects, float cell_size, int threads) {
              const int64_t nv = (int64_t)vertices.shape(0), nf = (int64_t)faces.shape(0);
-             require_finite(vertices.data(), vertices.size(), "vertices");
+             require_mesh(vertices, faces);
              const int32_t* f = faces.data();
-             for (int64_t i = 0; i < 3 * nf; ++i)
-               if (f[i] < 0 || f[i] >= nv)
-                 throw std::invalid_argument("faces: index " + std::to_string(f[i]) + " at face " + std::to_string(i / 3) +
-                                             " is out of range for " + std::to_string(nv) + " vertices");
              if (objects && (int64_t)objects->shape(0) != nf) throw std::invalid_argument("objects: expected one per face");
              if (!std::isfinite(cell_size)) throw std::invalid_argument("cell_size must be finite");
              new (self) HostGrid();
@@ -196,13 +202,10 @@ NB_MODULE(_core, m) {
            Bits bits, float tmax, float scale, float cell_size, int64_t launch_receivers, nb::object progress) {
           CudaBakeInput in;
           const int64_t nv = (int64_t)vertices.shape(0), nf = (int64_t)faces.shape(0);
-          require_finite(vertices.data(), vertices.size(), "vertices");
+          require_mesh(vertices, faces);
           require_finite(pos.data(), pos.size(), "receiver positions");
           require_finite(nrm.data(), nrm.size(), "receiver normals");
           require_finite(dirs.data(), dirs.size(), "directions");
-          for (int64_t i = 0; i < 3 * nf; ++i)
-            if (faces.data()[i] < 0 || faces.data()[i] >= nv)
-              throw std::invalid_argument("faces: index out of range at face " + std::to_string(i / 3));
           if (nrm.shape(0) != pos.shape(0)) throw std::invalid_argument("normals: expected one per receiver");
           if (dirs.shape(0) == 0) throw std::invalid_argument("directions: empty point set");
           const int W = words_per_vertex((int)dirs.shape(0));
