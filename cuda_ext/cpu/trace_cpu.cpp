@@ -24,6 +24,90 @@ namespace {
 
 int thread_count(int threads) { return threads > 0 ? threads : omp_get_max_threads(); }
 
+// The paper's shared-memory idea, on the host: a vertex's rays share their origin, so the triangles
+// of the 3x3x3 cells around it are gathered once per vertex, and each ray tests them first, then
+// traverses the grid skipping those cells. Per vertex and triangle, two exact prunings:
+//  - a triangle with every corner strictly below the tangent plane (n . (v - o) < 0) cannot meet a
+//    ray with n . d > 0;
+//  - a ray can only meet the triangle inside the cone from o that bounds its corner directions,
+//    so the ray/triangle test runs only where d . axis >= cos(half angle), with a margin far above
+//    rounding (1e-3 in the cosine); cones wider than ~87 degrees are always tested.
+// The set of triangles a ray is tested against still contains every triangle of every cell it
+// crosses: the bits are those of occluded_grid.
+struct NearField {
+  int box[6];
+  std::vector<uint32_t> ids;
+  std::vector<float> ax, ay, az, cmin;  // cone axis and threshold; cmin = -2 means always test
+  std::vector<uint32_t> raw;
+
+  void build(const GridView& g, V3 o, const double* n, int exclude) {
+    ids.clear(); ax.clear(); ay.clear(); az.clear(); cmin.clear(); raw.clear();
+    for (int a = 0; a < 3; ++a) {
+      const int c = cell_coord(o[a], g.origin[a], g.inv_cell);
+      box[a] = c - 1;
+      box[a + 3] = c + 1;
+    }
+    for (int z = box[2]; z <= box[5]; ++z)
+      for (int y = box[1]; y <= box[4]; ++y)
+        for (int x = box[0]; x <= box[3]; ++x) {
+          if (empty_distance(g, x, y, z) != 0) continue;
+          const int64_t slot = find_slot(g.keys, g.mask, x, y, z);
+          if (slot < 0) continue;
+          raw.insert(raw.end(), g.tri_index + g.start[slot], g.tri_index + g.start[slot] + g.count[slot]);
+        }
+    std::sort(raw.begin(), raw.end());
+    raw.erase(std::unique(raw.begin(), raw.end()), raw.end());
+    for (uint32_t t : raw) {
+      if (!counts_as_occluder(g.tri_object, t, exclude)) continue;
+      const float* p = g.tri + 9 * (size_t)t;
+      double u[3][3], len[3], below = 0;
+      bool all_below = true;
+      for (int c = 0; c < 3; ++c) {
+        for (int a = 0; a < 3; ++a) u[c][a] = (double)p[3 * c + a] - (double)o[a];
+        const double h = u[c][0] * n[0] + u[c][1] * n[1] + u[c][2] * n[2];
+        all_below &= h < 0.0;
+        below += h;
+        len[c] = std::sqrt(u[c][0] * u[c][0] + u[c][1] * u[c][1] + u[c][2] * u[c][2]);
+      }
+      (void)below;
+      if (all_below) continue;
+      float cm = -2.f, X = 0, Y = 0, Z = 0;
+      if (len[0] > 0 && len[1] > 0 && len[2] > 0) {
+        double s[3] = {0, 0, 0};
+        for (int c = 0; c < 3; ++c)
+          for (int a = 0; a < 3; ++a) s[a] += u[c][a] / len[c];
+        const double sl = std::sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2]);
+        if (sl > 1e-6) {
+          double lo = 1.0;
+          for (int c = 0; c < 3; ++c)
+            lo = std::min(lo, (u[c][0] * s[0] + u[c][1] * s[1] + u[c][2] * s[2]) / (len[c] * sl));
+          if (lo > 0.05) {
+            cm = (float)(lo - 1e-3);
+            X = (float)(s[0] / sl);
+            Y = (float)(s[1] / sl);
+            Z = (float)(s[2] / sl);
+          }
+        }
+      }
+      ids.push_back(t);
+      ax.push_back(X);
+      ay.push_back(Y);
+      az.push_back(Z);
+      cmin.push_back(cm);
+    }
+  }
+
+  bool occludes(const GridView& g, const RayPre& r, V3 d, TraceCounters& cnt) const {
+    const size_t m = ids.size();
+    for (size_t i = 0; i < m; ++i) {
+      if (ax[i] * d.x + ay[i] * d.y + az[i] * d.z < cmin[i]) continue;
+      ++cnt.tri_tests;
+      if (hit_any(r, g.tri + 9 * (size_t)ids[i])) return true;
+    }
+    return false;
+  }
+};
+
 struct RayTracer {
   const GridView g;
   const Method method;
@@ -40,6 +124,8 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
                       int64_t r1, uint32_t* bits, int threads) {
   const int W = words_per_vertex(in.n_dirs);
   const RayTracer tracer{grid.view(), method, (uint32_t)grid.n_faces()};
+  const GridView& g = tracer.g;
+  const bool use_grid = method == Method::Grid && g.hi[0] >= g.lo[0];
   std::vector<V3> dirf(in.n_dirs);
   for (int k = 0; k < in.n_dirs; ++k)
     dirf[k] = V3{(float)in.dirs[3 * k], (float)in.dirs[3 * k + 1], (float)in.dirs[3 * k + 2]};
@@ -48,6 +134,7 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
   {
     TraceStats st;
     TraceCounters cnt;
+    NearField near;
 #pragma omp for schedule(dynamic, 16) nowait
     for (int64_t i = r0; i < r1; ++i) {
       const int64_t r = in.order ? in.order[i] : i;
@@ -55,6 +142,7 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
       const V3 o = receiver_origin(in.pos + 3 * r, n, in.scale);
       const int ex = in.exclude ? in.exclude[r] : -1;
       const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
+      if (use_grid) near.build(g, o, n, ex);
       for (int w = 0; w < W; ++w) {
         uint32_t word = 0;
         const int k1 = min_(in.n_dirs, 32 * w + 32);
@@ -62,7 +150,15 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
           if (!in_front(n, in.dirs + 3 * k)) { ++st.rays_skipped_hemisphere; continue; }
           if (m && !get_bit(m, k)) { ++st.rays_skipped_mask; continue; }
           ++st.rays_traced;
-          if (!tracer.occluded(o, dirf[k], in.tmax, ex, cnt)) word |= bit_mask(k);
+          bool occ;
+          if (use_grid) {
+            const RayPre ray = make_ray(o, dirf[k], in.tmax);
+            occ = near.occludes(g, ray, dirf[k], cnt) ||
+                  occluded_grid_ray(g, ray, o, dirf[k], in.tmax, ex, near.box, cnt);
+          } else {
+            occ = tracer.occluded(o, dirf[k], in.tmax, ex, cnt);
+          }
+          if (!occ) word |= bit_mask(k);
         }
         bits[(size_t)r * W + w] = word;
       }

@@ -55,12 +55,13 @@ SDPRT_HD bool test_cell(const GridView& g, const RayPre& r, int x, int y, int z,
   return false;
 }
 
-SDPRT_HD bool occluded_grid(const GridView& g, V3 org, V3 dir, float tmax, int exclude,
-                            TraceCounters& cnt) {
+// The traversal of one prepared ray. Cells inside the box skip[0..2]..skip[3..5] (when given) are
+// not tested: the caller has tested every triangle they hold against this ray already.
+SDPRT_HD bool occluded_grid_ray(const GridView& g, const RayPre& r, V3 org, V3 dir, float tmax, int exclude,
+                                const int* skip, TraceCounters& cnt) {
   if (g.hi[0] < g.lo[0]) return false;  // no triangles
   DdaState s = dda_begin(g, g.lo, g.hi, org, dir, tmax);
   if (!s.alive) return false;
-  const RayPre r = make_ray(org, dir, tmax);
   // a step of the ray that moves it at most one cell along every axis
   const float cell_t = g.cell / max_(max_(absf(dir.x), absf(dir.y)), absf(dir.z));
   Mailbox mb;
@@ -68,7 +69,9 @@ SDPRT_HD bool occluded_grid(const GridView& g, V3 org, V3 dir, float tmax, int e
     ++cnt.cells_visited;
     const int d = empty_distance(g, s.c[0], s.c[1], s.c[2]);
     if (d == 0) {
-      if (test_cell(g, r, s.c[0], s.c[1], s.c[2], exclude, mb, cnt)) return true;
+      const bool skipped = skip && s.c[0] >= skip[0] && s.c[0] <= skip[3] && s.c[1] >= skip[1] &&
+                           s.c[1] <= skip[4] && s.c[2] >= skip[2] && s.c[2] <= skip[5];
+      if (!skipped && test_cell(g, r, s.c[0], s.c[1], s.c[2], exclude, mb, cnt)) return true;
     } else if (d >= 2) {
       // Every cell within chessboard distance d-1 is empty; from the point where the ray entered
       // this cell it can move d-1 cells along each axis without entering a cell within d.
@@ -77,6 +80,11 @@ SDPRT_HD bool occluded_grid(const GridView& g, V3 org, V3 dir, float tmax, int e
     }
     if (!dda_step(g, s, org)) return false;
   }
+}
+
+SDPRT_HD bool occluded_grid(const GridView& g, V3 org, V3 dir, float tmax, int exclude,
+                            TraceCounters& cnt) {
+  return occluded_grid_ray(g, make_ray(org, dir, tmax), org, dir, tmax, exclude, nullptr, cnt);
 }
 
 SDPRT_HD bool occluded_brute(const float* tri, const int32_t* tri_object, uint32_t n_tri, V3 org,
