@@ -201,6 +201,7 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     TraceStats st;
     TraceCounters cnt;
     std::vector<uint64_t>& mine = changed_by_thread[omp_get_thread_num()];
+    NearField near;
     // dynamic: the receivers that moved (all their rays) cluster, and would load one thread
 #pragma omp for schedule(dynamic, 16)
     for (int64_t i = r0; i < r1; ++i) {
@@ -217,6 +218,9 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
       const double* n = in.nrm + 3 * r;
       const V3 o = receiver_origin(in.pos + 3 * r, n, in.scale);
       const int ex = in.exclude ? in.exclude[r] : -1;
+      // a receiver that moved traces all its rays: worth gathering its near field; the others trace
+      // a few rays each, through the cells that changed
+      if (full) near.build(tracer.g, o, n, ex);
       const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
       const ConeFilter cone = make_cone_filter(o, dc, dr);
       for (int w = 0; w < W; ++w) {
@@ -231,7 +235,11 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
             continue;
           }
           ++st.rays_traced;
-          if (tracer.occluded(o, dirf[k], in.tmax, ex, cnt)) word &= ~bit_mask(k);
+          const RayPre ray = make_ray(o, dirf[k], in.tmax);
+          const bool occ = full ? near.occludes(tracer.g, ray, dirf[k], cnt) ||
+                                      occluded_grid_ray(tracer.g, ray, o, dirf[k], in.tmax, ex, near.box, cnt)
+                                : occluded_grid_ray(tracer.g, ray, o, dirf[k], in.tmax, ex, nullptr, cnt);
+          if (occ) word &= ~bit_mask(k);
           else word |= bit_mask(k);
         }
         if (word != old) {

@@ -23,9 +23,10 @@ SDPRT_HD float dda_next_t(const GridView& g, const DdaState& s, V3 org, int a) {
 }
 
 // Clip the segment org + t dir, t in [0, tmax], to the box of cells [lo, hi] and find the first cell.
-SDPRT_HD DdaState dda_begin(const GridView& g, const int* lo, const int* hi, V3 org, V3 dir, float tmax) {
+SDPRT_HD DdaState dda_begin(const GridView& g, const int* lo, const int* hi, V3 org, V3 dir, float tmax,
+                            float tmin = 0.f) {
   DdaState s;
-  float t0 = 0.f, t1 = tmax;
+  float t0 = tmin, t1 = tmax;
   for (int a = 0; a < 3; ++a) {
     const float o = org[a], d = dir[a];
     const float bmin = g.origin[a] + (float)lo[a] * g.cell;
@@ -67,6 +68,17 @@ SDPRT_HD bool dda_step(const GridView& g, DdaState& s, V3 org) {
   s.t = tn;
   s.next[a] = dda_next_t(g, s, org, a);
   return true;
+}
+
+// Parameter at which the ray leaves the box of cells [lo, hi] (it starts inside it).
+SDPRT_HD float box_exit(const GridView& g, const int* lo, const int* hi, V3 org, V3 dir) {
+  float t1 = 3.402823466e38f;
+  for (int a = 0; a < 3; ++a) {
+    if (dir[a] == 0.f) continue;
+    const float face = dir[a] > 0.f ? g.origin[a] + (float)(hi[a] + 1) * g.cell : g.origin[a] + (float)lo[a] * g.cell;
+    t1 = min_(t1, (face - org[a]) / dir[a]);
+  }
+  return max_(t1, 0.f);
 }
 
 // Move to the cell of the point at parameter t (a jump over empty cells); false past the end.

@@ -60,7 +60,12 @@ SDPRT_HD bool test_cell(const GridView& g, const RayPre& r, int x, int y, int z,
 SDPRT_HD bool occluded_grid_ray(const GridView& g, const RayPre& r, V3 org, V3 dir, float tmax, int exclude,
                                 const int* skip, TraceCounters& cnt) {
   if (g.hi[0] < g.lo[0]) return false;  // no triangles
-  DdaState s = dda_begin(g, g.lo, g.hi, org, dir, tmax);
+  // Start where the ray leaves the skipped box, a little before: the cells it crosses until then
+  // are all inside the box, and starting early only revisits skipped cells.
+  float t_start = 0.f;
+  if (skip) t_start = 0.99f * box_exit(g, skip, skip + 3, org, dir);
+  if (!(t_start <= tmax)) return false;
+  DdaState s = dda_begin(g, g.lo, g.hi, org, dir, tmax, t_start);
   if (!s.alive) return false;
   // a step of the ray that moves it at most one cell along every axis
   const float cell_t = g.cell / max_(max_(absf(dir.x), absf(dir.y)), absf(dir.z));
