@@ -43,9 +43,10 @@ constexpr double kMaxCellsPerAxis = 1 << 19;  // keys hold 2^21 per axis; keep r
 }  // namespace
 
 float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi) {
-  // Cells about 0.9 mean edge lengths wide (the fastest in a sweep over 0.3-5 edges on spot and
-  // stanford-bunny) hold a handful of triangles each on a
-  // surface mesh, and are never so many that an unbounded ray wades through thousands of them.
+  // Cells about 1.25 mean edge lengths wide hold a handful of triangles each on a surface mesh; in
+  // a sweep over 0.6-1.8 edges (spot, stanford-bunny, buddha-100k, with the near field of
+  // trace_cpu.cpp) they were about as fast as any, with the cheapest build. Never more than ~256
+  // cells across the longest side, so an unbounded ray never wades through thousands of them.
   double edge_sum = 0.0;
   int64_t n_edges = 0;
   const int64_t stride = std::max<int64_t>(1, n_faces / 20000);
@@ -64,7 +65,7 @@ float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi) {
   }
   const double ex = (double)hi.x - lo.x, ey = (double)hi.y - lo.y, ez = (double)hi.z - lo.z;
   const double extent = std::max(ex, std::max(ey, ez));
-  double cell = n_edges ? 0.9 * edge_sum / (double)n_edges : 0.0;
+  double cell = n_edges ? 1.25 * edge_sum / (double)n_edges : 0.0;
   // never more than ~256 cells across the longest side, never fewer than ~4
   if (extent > 0) {
     cell = std::max(cell, extent / 256.0);
