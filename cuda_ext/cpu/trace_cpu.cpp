@@ -207,16 +207,32 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     for (int64_t i = r0; i < r1; ++i) {
       const int64_t r = in.order ? in.order[i] : i;
       const bool full = moved && moved[r];
-      if (!full && !any_dirty) {
+      auto skip_receiver = [&]() {  // none of its rays can have changed: count them by rule
         for (int k = 0; k < in.n_dirs; ++k) {
           if (!in_front(in.nrm + 3 * r, in.dirs + 3 * k)) ++st.rays_skipped_hemisphere;
           else if (in.mask && !get_bit(in.mask + (size_t)r * W, k)) ++st.rays_skipped_mask;
           else ++st.rays_skipped_clean;
         }
+      };
+      if (!full && !any_dirty) {
+        skip_receiver();
         continue;
       }
       const double* n = in.nrm + 3 * r;
       const V3 o = receiver_origin(in.pos + 3 * r, n, in.scale);
+      if (!full) {
+        // the dirty cells' bounding sphere lies wholly behind the tangent plane, or beyond
+        // max_distance: no ray of this receiver reaches it (margins far above rounding)
+        const double vx = dc[0] - o.x, vy = dc[1] - o.y, vz = dc[2] - o.z;
+        const double rr = dr * 1.001 + 1e-30;
+        const double nl = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+        const bool behind = vx * n[0] + vy * n[1] + vz * n[2] < -rr * nl;
+        const bool beyond = std::isfinite(in.tmax) && std::sqrt(vx * vx + vy * vy + vz * vz) - rr > 1.001 * in.tmax;
+        if (behind || beyond) {
+          skip_receiver();
+          continue;
+        }
+      }
       const int ex = in.exclude ? in.exclude[r] : -1;
       // a receiver that moved traces all its rays: worth gathering its near field; the others trace
       // a few rays each, through the cells that changed
