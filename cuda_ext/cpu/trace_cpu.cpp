@@ -34,6 +34,8 @@ int thread_count(int threads) { return threads > 0 ? threads : omp_get_max_threa
 //    rounding (1e-3 in the cosine); cones wider than ~87 degrees are always tested.
 // The set of triangles a ray is tested against still contains every triangle of every cell it
 // crosses: the bits are those of occluded_grid.
+constexpr int NEAR = 1;  // the near field: the (2 NEAR + 1)^3 cells around the origin (2 was slower)
+
 struct NearField {
   int box[6];
   std::vector<uint32_t> ids;
@@ -44,8 +46,8 @@ struct NearField {
     ids.clear(); ax.clear(); ay.clear(); az.clear(); cmin.clear(); raw.clear();
     for (int a = 0; a < 3; ++a) {
       const int c = cell_coord(o[a], g.origin[a], g.inv_cell);
-      box[a] = c - 1;
-      box[a + 3] = c + 1;
+      box[a] = c - NEAR;
+      box[a + 3] = c + NEAR;
     }
     for (int z = box[2]; z <= box[5]; ++z)
       for (int y = box[1]; y <= box[4]; ++y)
