@@ -74,13 +74,15 @@ def test_cuda_equals_cpu_on_random_soups_and_closed_meshes(t):
 @pytest.mark.parametrize("name", ["spot", "stanford-bunny", "buddha-100k"])
 @pytest.mark.parametrize("t", [21, 50])
 def test_cuda_equals_cpu_on_shared_meshes(shared, name, t):
-    from sdprt import designs
+    from sdprt import cuda_backend, designs
 
     x, w = designs.load(t)
     m = M.load_mesh(shared / "reference" / f"{name}.ply")
     a = V.bake(m.vertices, m.faces, m.normals, x, w, backend="cpu", progress=False)
     b = V.bake(m.vertices, m.faces, m.normals, x, w, backend="cuda", progress=False)
     assert np.array_equal(a.bits, b.bits), f"{np.count_nonzero(a.bits != b.bits)} words differ"
+    c, s = cuda_backend.bake(m, x, near_field=True, progress=False)  # the shared-memory kernel
+    assert s["near_field"] and np.array_equal(a.bits, c), f"near field: {np.count_nonzero(a.bits != c)} words differ"
 
 
 @gpu

@@ -199,7 +199,8 @@ NB_MODULE(_core, m) {
   });
   m.def("cuda_bake",
         [](In<float, 3> vertices, In<int32_t, 3> faces, In<float, 3> pos, In<double, 3> nrm, In<double, 3> dirs,
-           Bits bits, float tmax, float scale, float cell_size, int64_t launch_receivers, nb::object progress) {
+           Bits bits, float tmax, float scale, float cell_size, int64_t launch_receivers, nb::object progress,
+           bool near_field) {
           CudaBakeInput in;
           const int64_t nv = (int64_t)vertices.shape(0), nf = (int64_t)faces.shape(0);
           require_mesh(vertices, faces);
@@ -225,6 +226,7 @@ NB_MODULE(_core, m) {
           in.scale = scale;
           in.cell_size = cell_size;
           in.launch_receivers = launch_receivers;
+          in.near_field = near_field;
           std::function<void(int64_t, int64_t)> cb;
           if (!progress.is_none())
             cb = [&progress](int64_t done, int64_t total) {
@@ -246,10 +248,11 @@ NB_MODULE(_core, m) {
           d["seconds_trace"] = s.ms_trace / 1e3;
           d["launches"] = s.launches;
           d["device"] = s.device;
+          d["near_field"] = near_field;
           return d;
         },
         "vertices"_a, "faces"_a, "positions"_a, "normals"_a, "directions"_a, "bits"_a, "tmax"_a, "scale"_a,
-        "cell_size"_a = 0.f, "launch_receivers"_a = 0, "progress"_a = nb::none());
+        "cell_size"_a = 0.f, "launch_receivers"_a = 0, "progress"_a = nb::none(), "near_field"_a = false);
   m.def("cuda_selftest", []() { return cuda_selftest(); },
         "Run one tiny kernel that calls the shared ray/triangle test; returns its answer.");
 }

@@ -24,18 +24,8 @@ namespace {
 
 int thread_count(int threads) { return threads > 0 ? threads : omp_get_max_threads(); }
 
-// The paper's shared-memory idea, on the host: a vertex's rays share their origin, so the triangles
-// of the 3x3x3 cells around it are gathered once per vertex, and each ray tests them first, then
-// traverses the grid skipping those cells. Per vertex and triangle, two exact prunings:
-//  - a triangle with every corner strictly below the tangent plane (n . (v - o) < 0) cannot meet a
-//    ray with n . d > 0;
-//  - a ray can only meet the triangle inside the cone from o that bounds its corner directions,
-//    so the ray/triangle test runs only where d . axis >= cos(half angle), with a margin far above
-//    rounding (1e-3 in the cosine); cones wider than ~87 degrees are always tested.
-// The set of triangles a ray is tested against still contains every triangle of every cell it
-// crosses: the bits are those of occluded_grid.
-constexpr int NEAR = 1;  // the near field: the (2 NEAR + 1)^3 cells around the origin (2 was slower)
-
+// The near field on the host (include/sdprt/trace.h has the concept and the per-triangle code):
+// the ids of the triangles around a receiver, deduplicated, with their cones in arrays.
 struct NearField {
   int box[6];
   std::vector<uint32_t> ids;
@@ -44,11 +34,7 @@ struct NearField {
 
   void build(const GridView& g, V3 o, const double* n, int exclude) {
     ids.clear(); ax.clear(); ay.clear(); az.clear(); cmin.clear(); raw.clear();
-    for (int a = 0; a < 3; ++a) {
-      const int c = cell_coord(o[a], g.origin[a], g.inv_cell);
-      box[a] = c - NEAR;
-      box[a + 3] = c + NEAR;
-    }
+    near_box(g, o, box);
     for (int z = box[2]; z <= box[5]; ++z)
       for (int y = box[1]; y <= box[4]; ++y)
         for (int x = box[0]; x <= box[3]; ++x) {
@@ -61,48 +47,20 @@ struct NearField {
     raw.erase(std::unique(raw.begin(), raw.end()), raw.end());
     for (uint32_t t : raw) {
       if (!counts_as_occluder(g.tri_object, t, exclude)) continue;
-      const float* p = g.tri + 9 * (size_t)t;
-      double u[3][3], len[3], below = 0;
-      bool all_below = true;
-      for (int c = 0; c < 3; ++c) {
-        for (int a = 0; a < 3; ++a) u[c][a] = (double)p[3 * c + a] - (double)o[a];
-        const double h = u[c][0] * n[0] + u[c][1] * n[1] + u[c][2] * n[2];
-        all_below &= h < 0.0;
-        below += h;
-        len[c] = std::sqrt(u[c][0] * u[c][0] + u[c][1] * u[c][1] + u[c][2] * u[c][2]);
-      }
-      (void)below;
-      if (all_below) continue;
-      float cm = -2.f, X = 0, Y = 0, Z = 0;
-      if (len[0] > 0 && len[1] > 0 && len[2] > 0) {
-        double s[3] = {0, 0, 0};
-        for (int c = 0; c < 3; ++c)
-          for (int a = 0; a < 3; ++a) s[a] += u[c][a] / len[c];
-        const double sl = std::sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2]);
-        if (sl > 1e-6) {
-          double lo = 1.0;
-          for (int c = 0; c < 3; ++c)
-            lo = std::min(lo, (u[c][0] * s[0] + u[c][1] * s[1] + u[c][2] * s[2]) / (len[c] * sl));
-          if (lo > 0.05) {
-            cm = (float)(lo - 1e-3);
-            X = (float)(s[0] / sl);
-            Y = (float)(s[1] / sl);
-            Z = (float)(s[2] / sl);
-          }
-        }
-      }
+      const NearCone k = near_cone(o, n, g.tri + 9 * (size_t)t);
+      if (k.culled) continue;
       ids.push_back(t);
-      ax.push_back(X);
-      ay.push_back(Y);
-      az.push_back(Z);
-      cmin.push_back(cm);
+      ax.push_back(k.ax);
+      ay.push_back(k.ay);
+      az.push_back(k.az);
+      cmin.push_back(k.cmin);
     }
   }
 
   bool occludes(const GridView& g, const RayPre& r, V3 d, TraceCounters& cnt) const {
     const size_t m = ids.size();
     for (size_t i = 0; i < m; ++i) {
-      if (ax[i] * d.x + ay[i] * d.y + az[i] * d.z < cmin[i]) continue;
+      if (!near_may_hit(ax[i], ay[i], az[i], cmin[i], d)) continue;
       ++cnt.tri_tests;
       if (hit_any(r, g.tri + 9 * (size_t)ids[i])) return true;
     }

@@ -32,6 +32,7 @@ struct CudaBakeInput {
   float scale = 1;
   float cell_size = 0;              // <= 0: chosen as on the CPU
   int64_t launch_receivers = 0;     // receivers per launch (<= 0: chosen)
+  bool near_field = false;          // stage each vertex's near triangles in shared memory
 };
 
 struct CudaBakeStats {

@@ -137,6 +137,87 @@ __global__ void trace_words(GridView g, const float* pos, const double* nrm, con
   }
 }
 
+// The paper's best variant: the triangles near a vertex staged in shared memory. One warp per
+// receiver: its lanes gather the near field (include/sdprt/trace.h: near_box, near_cone) into the
+// warp's slice of shared memory, then trace the receiver's words 32 rays at a time, each ray
+// testing the staged triangles first and traversing the grid past the near box. A near field
+// larger than the slice falls back to the plain traversal for that receiver.
+constexpr int kNearWarps = 4;
+constexpr int kNearMax = 96;
+constexpr int kNearCells = (2 * kNear + 1) * (2 * kNear + 1) * (2 * kNear + 1);
+
+__global__ void trace_near(GridView g, const float* pos, const double* nrm, const double* dirs, int n_dirs,
+                           int64_t r0, int64_t r1, float tmax, float scale, uint32_t* bits,
+                           unsigned long long* traced, unsigned long long* skipped) {
+  __shared__ float s_tri[kNearWarps][kNearMax][9];
+  __shared__ float s_cone[kNearWarps][kNearMax][4];
+  __shared__ int s_count[kNearWarps];
+  const int wib = threadIdx.x / 32, lane = threadIdx.x & 31;
+  const int64_t r = r0 + (int64_t)blockIdx.x * kNearWarps + wib;
+  if (r >= r1) return;  // whole warps leave together
+  const int W = words_per_vertex(n_dirs);
+  const double* n = nrm + 3 * r;
+  const V3 o = receiver_origin(pos + 3 * r, n, scale);
+  int box[6];
+  near_box(g, o, box);
+  if (lane == 0) s_count[wib] = 0;
+  __syncwarp();
+  for (int c = lane; c < kNearCells; c += 32) {
+    const int side = 2 * kNear + 1;
+    const int x = box[0] + c % side, y = box[1] + (c / side) % side, z = box[2] + c / (side * side);
+    if (empty_distance(g, x, y, z) != 0) continue;
+    const int64_t slot = find_slot(g.keys, g.mask, x, y, z);
+    if (slot < 0) continue;
+    for (uint32_t j = 0; j < g.count[slot]; ++j) {
+      const uint32_t t = g.tri_index[g.start[slot] + j];
+      const float* p = g.tri + 9 * (size_t)t;
+      const NearCone k = near_cone(o, n, p);
+      if (k.culled) continue;
+      const int i = atomicAdd(&s_count[wib], 1);
+      if (i >= kNearMax) continue;
+      for (int q = 0; q < 9; ++q) s_tri[wib][i][q] = p[q];
+      s_cone[wib][i][0] = k.ax;
+      s_cone[wib][i][1] = k.ay;
+      s_cone[wib][i][2] = k.az;
+      s_cone[wib][i][3] = k.cmin;
+    }
+  }
+  __syncwarp();
+  const int m = s_count[wib];
+  const bool staged = m <= kNearMax;
+  for (int w = 0; w < W; ++w) {
+    const int k = 32 * w + lane;
+    bool open = false, front = false;
+    if (k < n_dirs) {
+      const double* xk = dirs + 3 * k;
+      front = in_front(n, xk);
+      if (front) {
+        const V3 d{(float)xk[0], (float)xk[1], (float)xk[2]};
+        const RayPre ray = make_ray(o, d, tmax);
+        TraceCounters cnt;
+        bool occ = false;
+        if (staged) {
+          for (int i = 0; i < m && !occ; ++i)
+            occ = near_may_hit(s_cone[wib][i][0], s_cone[wib][i][1], s_cone[wib][i][2], s_cone[wib][i][3], d) &&
+                  hit_any(ray, s_tri[wib][i]);
+          if (!occ) occ = occluded_grid_ray(g, ray, o, d, tmax, -1, box, cnt);
+        } else {
+          occ = occluded_grid_ray(g, ray, o, d, tmax, -1, nullptr, cnt);
+        }
+        open = !occ;
+      }
+    }
+    const uint32_t word = __ballot_sync(0xffffffffu, open);
+    const uint32_t fronts = __ballot_sync(0xffffffffu, front);
+    if (lane == 0) {
+      bits[r * W + w] = word;
+      const int valid = min(32, n_dirs - 32 * w);
+      atomicAdd(traced, (unsigned long long)__popc(fronts));
+      atomicAdd(skipped, (unsigned long long)(valid - __popc(fronts)));
+    }
+  }
+}
+
 size_t next_pow2(size_t x) {
   size_t p = 16;
   while (p < x) p <<= 1;
@@ -312,8 +393,14 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
     const int64_t r1 = std::min(in.n_recv, r0 + per_launch);
     const int64_t threads = (r1 - r0) * W * 32;
     check(cudaEventRecord(ev.a), "event");
-    trace_words<<<blocks(threads), B>>>(g, d_pos.p, d_nrm.p, d_dirs.p, in.n_dirs, r0, r1, in.tmax, in.scale,
-                                        d_bits.p, d_cnt.p, d_cnt.p + 1);
+    if (in.near_field) {
+      const unsigned nb = (unsigned)((r1 - r0 + kNearWarps - 1) / kNearWarps);
+      trace_near<<<nb, 32 * kNearWarps>>>(g, d_pos.p, d_nrm.p, d_dirs.p, in.n_dirs, r0, r1, in.tmax, in.scale,
+                                          d_bits.p, d_cnt.p, d_cnt.p + 1);
+    } else {
+      trace_words<<<blocks(threads), B>>>(g, d_pos.p, d_nrm.p, d_dirs.p, in.n_dirs, r0, r1, in.tmax, in.scale,
+                                          d_bits.p, d_cnt.p, d_cnt.p + 1);
+    }
     check(cudaGetLastError(), "trace launch");
     check(cudaEventRecord(ev.b), "event");
     check(cudaEventSynchronize(ev.b), "trace");

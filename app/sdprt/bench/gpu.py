@@ -30,12 +30,13 @@ def run(shared: Path, ts=(21, 50), repeat: int = 3, cpu_check: bool = True) -> l
     meshes = [load_mesh(shared / "reference" / f"{n}.ply") for n in ("spot", "stanford-bunny", "buddha-100k")]
     meshes.append(subdivided(meshes[-1], 1_600_000))
     rows = []
+    cpu_bits: dict = {}
     for m in meshes:
-        for t in ts:
+        for t, near in ((t, near) for t in ts for near in (False, True)):
             x, w = designs.load(t)
             best = None
             for _ in range(repeat):
-                bits, s = cuda_backend.bake(m, x, progress=False)
+                bits, s = cuda_backend.bake(m, x, progress=False, near_field=near)
                 if best is None or s["seconds_build"] + s["seconds_trace"] < best[1]["seconds_build"] + best[1]["seconds_trace"]:
                     best = (bits, s)
             bits, s = best
@@ -43,21 +44,25 @@ def run(shared: Path, ts=(21, 50), repeat: int = 3, cpu_check: bool = True) -> l
                    "rays": int(s["rays_traced"]), "ms_build": 1e3 * s["seconds_build"],
                    "ms_trace": 1e3 * s["seconds_trace"],
                    "mrays_per_s": s["rays_traced"] / max(s["seconds_trace"], 1e-12) / 1e6,
-                   "device": s["device"], "launches": s["launches"]}
+                   "device": s["device"], "launches": s["launches"],
+                   "kernel": "near field in shared memory" if near else "warp per word"}
             if cpu_check and m.n_faces <= 200_000:
-                t0 = time.perf_counter()
-                c = V.bake(m.vertices, m.faces, m.normals, x, w, backend="cpu", progress=False)
-                row["ms_cpu_total"] = 1e3 * (time.perf_counter() - t0)
-                row["bits_equal_cpu"] = bool(np.array_equal(c.bits, bits))
+                if (m.name, t) not in cpu_bits:
+                    t0 = time.perf_counter()
+                    c = V.bake(m.vertices, m.faces, m.normals, x, w, backend="cpu", progress=False)
+                    cpu_bits[m.name, t] = (c.bits, 1e3 * (time.perf_counter() - t0))
+                ref, ms = cpu_bits[m.name, t]
+                row["ms_cpu_total"] = ms
+                row["bits_equal_cpu"] = bool(np.array_equal(ref, bits))
             rows.append(row)
             print(json.dumps(row), flush=True)
     return rows
 
 
 def table(rows) -> str:
-    out = ["| mesh | F | t | rays | build ms | trace ms | Mrays/s | = cpu |", "|---|---|---|---|---|---|---|---|"]
+    out = ["| mesh | F | t | kernel | rays | build ms | trace ms | Mrays/s | = cpu |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        out.append(f"| {r['mesh']} | {r['faces']} | {r['t']} | {r['rays']} | {r['ms_build']:.2f} | {r['ms_trace']:.2f} | "
+        out.append(f"| {r['mesh']} | {r['faces']} | {r['t']} | {r['kernel']} | {r['rays']} | {r['ms_build']:.2f} | {r['ms_trace']:.2f} | "
                    f"{r['mrays_per_s']:.0f} | {r.get('bits_equal_cpu', '-')} |")
     return "\n".join(out)
 

@@ -162,6 +162,65 @@ SDPRT_HD bool cone_may_reach(const ConeFilter& f, const double* d) {
   return d[0] * f.ax + d[1] * f.ay + d[2] * f.az >= f.cos_half;
 }
 
+// The near field of a receiver (both backends): a vertex's rays share their origin o, so the
+// triangles of the (2 kNear + 1)^3 cells around it are gathered once per vertex and tested first;
+// the traversal then skips those cells. Per vertex and triangle, two exact prunings:
+//  - a triangle with every corner strictly below the tangent plane (n . (v - o) < 0) cannot meet
+//    a ray with n . d > 0;
+//  - a ray can only meet the triangle inside the cone from o that bounds its corner directions,
+//    so the ray/triangle test runs only where d . axis >= cmin, with a margin far above rounding
+//    (1e-3 in the cosine); cones wider than ~87 degrees are always tested (cmin = -2).
+// A ray is still tested against every triangle of every cell it crosses.
+constexpr int kNear = 1;
+
+struct NearCone {
+  float ax, ay, az, cmin;
+  bool culled;
+};
+
+SDPRT_HD void near_box(const GridView& g, V3 o, int* box) {
+  for (int a = 0; a < 3; ++a) {
+    const int c = cell_coord(o[a], g.origin[a], g.inv_cell);
+    box[a] = c - kNear;
+    box[a + 3] = c + kNear;
+  }
+}
+
+SDPRT_HD NearCone near_cone(V3 o, const double* n, const float* p) {
+  NearCone k{0.f, 0.f, 0.f, -2.f, false};
+  double u[3][3], len[3];
+  bool all_below = true;
+  for (int c = 0; c < 3; ++c) {
+    for (int a = 0; a < 3; ++a) u[c][a] = (double)p[3 * c + a] - (double)o[a];
+    const double h = u[c][0] * n[0] + u[c][1] * n[1] + u[c][2] * n[2];
+    all_below = all_below && h < 0.0;
+    len[c] = sqrt(u[c][0] * u[c][0] + u[c][1] * u[c][1] + u[c][2] * u[c][2]);
+  }
+  if (all_below) {
+    k.culled = true;
+    return k;
+  }
+  if (!(len[0] > 0 && len[1] > 0 && len[2] > 0)) return k;
+  double s[3] = {0, 0, 0};
+  for (int c = 0; c < 3; ++c)
+    for (int a = 0; a < 3; ++a) s[a] += u[c][a] / len[c];
+  const double sl = sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2]);
+  if (!(sl > 1e-6)) return k;
+  double lo = 1.0;
+  for (int c = 0; c < 3; ++c) lo = min_(lo, (u[c][0] * s[0] + u[c][1] * s[1] + u[c][2] * s[2]) / (len[c] * sl));
+  if (lo > 0.05) {
+    k.cmin = (float)(lo - 1e-3);
+    k.ax = (float)(s[0] / sl);
+    k.ay = (float)(s[1] / sl);
+    k.az = (float)(s[2] / sl);
+  }
+  return k;
+}
+
+SDPRT_HD bool near_may_hit(float ax, float ay, float az, float cmin, V3 d) {
+  return ax * d.x + ay * d.y + az * d.z >= cmin;
+}
+
 // The ray of receiver (p, n) toward node x, as both backends build it.
 SDPRT_HD V3 receiver_origin(const float* p, const double* n, float scale) {
   return offset_origin(load_v3(p), V3{(float)n[0], (float)n[1], (float)n[2]}, scale);
