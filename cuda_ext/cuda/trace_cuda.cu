@@ -104,6 +104,18 @@ __global__ void insert_cells(const uint64_t* unique_keys, const uint32_t* run_st
   count[h] = run_count[c];
 }
 
+// The 32 lanes' answers become one word of bits (__ballot_sync); lane 0 writes it and counts.
+__device__ __forceinline__ void store_word(bool open, bool front, int lane, uint32_t* word_out, int valid,
+                                           unsigned long long* traced, unsigned long long* skipped) {
+  const uint32_t word = __ballot_sync(0xffffffffu, open);
+  const uint32_t fronts = __ballot_sync(0xffffffffu, front);
+  if (lane == 0) {
+    *word_out = word;
+    atomicAdd(traced, (unsigned long long)__popc(fronts));
+    atomicAdd(skipped, (unsigned long long)(valid - __popc(fronts)));
+  }
+}
+
 // One warp per (receiver, word): lane j traces node 32 w + j; the word comes from __ballot_sync.
 __global__ void trace_words(GridView g, const float* pos, const double* nrm, const double* dirs, int n_dirs,
                             int64_t r0, int64_t r1, float tmax, float scale, uint32_t* bits,
@@ -127,14 +139,7 @@ __global__ void trace_words(GridView g, const float* pos, const double* nrm, con
       open = !occluded_grid(g, o, d, tmax, -1, cnt);
     }
   }
-  const uint32_t word = __ballot_sync(0xffffffffu, open);
-  const uint32_t fronts = __ballot_sync(0xffffffffu, front);
-  if (lane == 0) {
-    bits[r * W + w] = word;
-    const int valid = min(32, n_dirs - 32 * w);
-    atomicAdd(traced, (unsigned long long)__popc(fronts));
-    atomicAdd(skipped, (unsigned long long)(valid - __popc(fronts)));
-  }
+  store_word(open, front, lane, bits + r * W + w, min(32, n_dirs - 32 * w), traced, skipped);
 }
 
 // The paper's best variant: the triangles near a vertex staged in shared memory. One warp per
@@ -207,14 +212,7 @@ __global__ void trace_near(GridView g, const float* pos, const double* nrm, cons
         open = !occ;
       }
     }
-    const uint32_t word = __ballot_sync(0xffffffffu, open);
-    const uint32_t fronts = __ballot_sync(0xffffffffu, front);
-    if (lane == 0) {
-      bits[r * W + w] = word;
-      const int valid = min(32, n_dirs - 32 * w);
-      atomicAdd(traced, (unsigned long long)__popc(fronts));
-      atomicAdd(skipped, (unsigned long long)(valid - __popc(fronts)));
-    }
+    store_word(open, front, lane, bits + r * W + w, min(32, n_dirs - 32 * w), traced, skipped);
   }
 }
 
