@@ -236,7 +236,9 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
     n_recv = len(pos)
     bits = np.zeros((n_recv, words_per_vertex(len(x))), dtype=np.uint32)
     totals: dict = {}
-    chunk = max(256, n_recv // 200)
+    # about 25 calls: enough for a progress bar, few enough that the per-call checks of the
+    # arrays (~0.6 ms on the bunny) stay out of the bake time
+    chunk = max(1024, -(-n_recv // 25))
     with progress_bar(f"tracing ({method})", n_recv, enabled=progress is not False) as update:
         for r0 in range(0, n_recv, chunk):
             r1 = min(n_recv, r0 + chunk)
