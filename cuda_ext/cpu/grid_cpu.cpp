@@ -457,25 +457,31 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   if (moved.empty()) return 0;
   const GridView g = view();
   const int64_t m = (int64_t)moved.size();
+  // (cell, triangle) pairs of the moved triangles at their current positions, each binned within
+  // the cell range range_of(i): per-triangle counts, prefix sums, then the pairs
+  auto bin = [&](auto range_of) {
+    std::vector<uint64_t> off(m + 1, 0);
+#pragma omp parallel for num_threads(nt) schedule(static)
+    for (int64_t i = 0; i < m; ++i) {
+      const float* p = tri_.data() + 9 * (size_t)moved[i];
+      const int* r = range_of(i);
+      off[i + 1] = (uint64_t)for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3, [](int, int, int) {});
+    }
+    for (int64_t i = 0; i < m; ++i) off[i + 1] += off[i];
+    std::vector<KeyTri> pairs(off[m]);
+#pragma omp parallel for num_threads(nt) schedule(static)
+    for (int64_t i = 0; i < m; ++i) {
+      const uint32_t t = (uint32_t)moved[i];
+      const float* p = tri_.data() + 9 * (size_t)t;
+      const int* r = range_of(i);
+      uint64_t k = off[i];
+      for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3,
+                    [&](int x, int y, int z) { pairs[k++] = KeyTri{cell_key(x, y, z), t}; });
+    }
+    return pairs;
+  };
   // the cells each moved triangle leaves: binned as it was (old positions, old ranges)
-  std::vector<uint64_t> n_old(m + 1, 0), n_new(m + 1, 0);
-#pragma omp parallel for num_threads(nt) schedule(static)
-  for (int64_t i = 0; i < m; ++i) {
-    const float* p = tri_.data() + 9 * (size_t)moved[i];
-    const int* o = tri_range_.data() + 6 * (size_t)moved[i];
-    n_old[i + 1] = (uint64_t)for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), o, o + 3, [](int, int, int) {});
-  }
-  for (int64_t i = 0; i < m; ++i) n_old[i + 1] += n_old[i];
-  std::vector<KeyTri> rem(n_old[m]);
-#pragma omp parallel for num_threads(nt) schedule(static)
-  for (int64_t i = 0; i < m; ++i) {
-    const uint32_t t = (uint32_t)moved[i];
-    const float* p = tri_.data() + 9 * (size_t)t;
-    const int* o = tri_range_.data() + 6 * (size_t)t;
-    uint64_t k = n_old[i];
-    for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), o, o + 3,
-                  [&](int x, int y, int z) { rem[k++] = KeyTri{cell_key(x, y, z), t}; });
-  }
+  std::vector<KeyTri> rem = bin([&](int64_t i) { return tri_range_.data() + 6 * (size_t)moved[i]; });
   // the cells it enters
   std::memcpy(verts_.data(), vertices, sizeof(float) * 3 * n_vertices);
   fill_triangles(moved.data(), m, threads);
@@ -486,30 +492,7 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     int* r = new_range.data() + 6 * i;
     triangle_cells(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3);
   }
-  for (int64_t i = 0; i < m; ++i) {
-    const int* r = new_range.data() + 6 * i;
-    for (int a = 0; a < 3; ++a) {
-      if (std::abs((double)r[a]) > kMaxCellsPerAxis || std::abs((double)r[a + 3]) > kMaxCellsPerAxis)
-        throw std::invalid_argument("update: a triangle moved more than 2^19 cells away from the grid's origin");
-    }
-  }
-#pragma omp parallel for num_threads(nt) schedule(static)
-  for (int64_t i = 0; i < m; ++i) {
-    const float* p = tri_.data() + 9 * (size_t)moved[i];
-    const int* r = new_range.data() + 6 * i;
-    n_new[i + 1] = (uint64_t)for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3, [](int, int, int) {});
-  }
-  for (int64_t i = 0; i < m; ++i) n_new[i + 1] += n_new[i];
-  std::vector<KeyTri> ins(n_new[m]);
-#pragma omp parallel for num_threads(nt) schedule(static)
-  for (int64_t i = 0; i < m; ++i) {
-    const uint32_t t = (uint32_t)moved[i];
-    const float* p = tri_.data() + 9 * (size_t)t;
-    const int* r = new_range.data() + 6 * i;
-    uint64_t k = n_new[i];
-    for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3,
-                  [&](int x, int y, int z) { ins[k++] = KeyTri{cell_key(x, y, z), t}; });
-  }
+  std::vector<KeyTri> ins = bin([&](int64_t i) { return (const int*)new_range.data() + 6 * i; });
   if (nt > 1) {
     __gnu_parallel::sort(rem.begin(), rem.end());
     __gnu_parallel::sort(ins.begin(), ins.end());
