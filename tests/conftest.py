@@ -51,3 +51,18 @@ def random_rotation(rng) -> np.ndarray:
         [2 * (b * c + a * d), a * a - b * b + c * c - d * d, 2 * (c * d - a * b)],
         [2 * (b * d - a * c), 2 * (c * d + a * b), a * a - b * b - c * c + d * d],
     ])
+
+
+def iou(a, b) -> float:
+    return float((a & b).sum() / (a | b).sum())
+
+
+def assert_same_silhouette(ours, theirs, min_iou=0.97):
+    """Two boolean masks agree: overlap above min_iou, bounding boxes within a pixel. Returns the IoU."""
+    v = iou(ours, theirs)
+    assert v > min_iou, v
+    ys, xs = np.nonzero(ours)
+    ry, rx = np.nonzero(theirs)
+    assert abs(xs.min() - rx.min()) <= 1 and abs(xs.max() - rx.max()) <= 1
+    assert abs(ys.min() - ry.min()) <= 1 and abs(ys.max() - ry.max()) <= 1
+    return v

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from conftest import assert_same_silhouette
 from sdprt import designs, lighting
 from sdprt.render import OffscreenTarget, OrbitCamera, Renderer, build_stage
 from sdprt.visibility import bake, unpack_bits
@@ -239,9 +240,4 @@ def test_silhouette_matches_independent_projection(ctx):
     for tri in st.faces:
         draw.polygon([tuple(px[i] - 0.5) for i in tri], fill=255)
     ref = np.asarray(ref) > 0
-    iou = (mask & ref).sum() / (mask | ref).sum()
-    assert iou > 0.97, iou
-    ys, xs = np.nonzero(mask)
-    ry, rx = np.nonzero(ref)
-    assert abs(xs.min() - rx.min()) <= 1 and abs(xs.max() - rx.max()) <= 1
-    assert abs(ys.min() - ry.min()) <= 1 and abs(ys.max() - ry.max()) <= 1
+    assert_same_silhouette(mask, ref)

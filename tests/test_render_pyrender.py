@@ -9,6 +9,7 @@ import textwrap
 import numpy as np
 import pytest
 
+from conftest import assert_same_silhouette, iou
 from sdprt import lighting
 from sdprt.render import OffscreenTarget, OrbitCamera, Renderer, build_stage
 from sdprt.resources import resource_path
@@ -69,16 +70,11 @@ def test_silhouette_and_depth_agree_with_pyrender(tmp_path, ctx):
         pytest.skip(f"pyrender could not render here: {p.stderr.strip().splitlines()[-1:]}")
     depth = np.load(tmp_path / "depth.npy")
     theirs = depth > 0
-    iou = (ours & theirs).sum() / (ours | theirs).sum()
-    assert iou > 0.97, iou
-    ys, xs = np.nonzero(ours)
-    ry, rx = np.nonzero(theirs)
-    assert abs(xs.min() - rx.min()) <= 1 and abs(xs.max() - rx.max()) <= 1
-    assert abs(ys.min() - ry.min()) <= 1 and abs(ys.max() - ry.max()) <= 1
+    agreement = assert_same_silhouette(ours, theirs)
     # pyrender's linear depth at the silhouette's pixels matches the distance along the view axis
     # of the mesh's nearest point there (bounded by the mesh's extent)
     d_in = depth[theirs]
     eye_dist = np.linalg.norm(cam.eye - st.center)
     assert eye_dist - st.radius - 1e-3 <= d_in.min() and d_in.max() <= eye_dist + st.radius + 1e-3
     # a camera mirrored left-right must not agree: the test can fail
-    assert ((ours & theirs[:, ::-1]).sum() / (ours | theirs[:, ::-1]).sum()) < iou - 0.05
+    assert iou(ours, theirs[:, ::-1]) < agreement - 0.05
