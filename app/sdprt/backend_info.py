@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-NAMES = ("brute", "cpu", "cuda", "gl-depth")
+NAMES = ("brute", "cpu", "sweep", "cuda", "gl-depth")
 
 
 def _core():
@@ -57,7 +57,7 @@ def backends() -> dict[str, dict]:
 
 
 def best_available() -> str:
-    for name in ("cuda", "cpu"):
+    for name in ("cuda", "sweep", "cpu"):
         if status(name)["available"]:
             return name
     raise RuntimeError("no visibility backend can run here: " + status("cpu")["reason"])

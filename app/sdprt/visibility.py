@@ -15,7 +15,7 @@ import numpy as np
 from . import backend_info as _backends
 from .mesh import from_arrays
 
-BACKENDS = ("brute", "cpu", "cuda", "gl-depth", "auto")
+BACKENDS = ("brute", "cpu", "sweep", "cuda", "gl-depth", "auto")
 
 
 def words_per_vertex(n: int) -> int:
@@ -205,6 +205,10 @@ def bake(vertices, faces, normals=None, points=None, weights=None, backend: str 
 
         bits, stats = cuda_backend.bake(mesh, x, max_distance, cell_size, progress)
         return BakeResult(bits, x, w, mesh.normals, name, max_distance, stats)
+    if name == "sweep":
+        bits, stats = trace_sweep(mesh.vertices, mesh.faces, mesh.normals, x, max_distance, cell_size=cell_size,
+                                  threads=threads, progress=progress)
+        return BakeResult(bits, x, w, mesh.normals, name, max_distance, stats)
     bits, stats = trace_cpu(mesh.vertices, mesh.faces, mesh.normals, x, max_distance,
                             method="brute" if name == "brute" else "grid", cell_size=cell_size,
                             threads=threads, progress=progress)
@@ -249,4 +253,37 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
     t2 = time.perf_counter()
     totals.update(seconds_build=(t1 - t0) if method == "grid" else 0.0, seconds_trace=t2 - t1,
                   cell_size=math.ldexp(grid.cell_size, e2), occupied_cells=grid.occupied_cells, grid_entries=grid.entries)
+    return bits, totals
+
+
+def trace_sweep(vertices, faces, normals, points, max_distance=math.inf, cell_size=0.0, threads=0, progress=None):
+    """Bits of every vertex by the sweep (cuda_ext/include/sdprt/sweep.h): node by node, all rays
+    parallel, a 2D grid across each node; the same ray test, hence the same bits, as brute force."""
+    from . import _core
+    from .progress import progress_bar
+
+    t0 = time.perf_counter()
+    v32, cell_size, tmax, e2 = tracer_inputs(vertices, cell_size, max_distance)
+    f32 = np.ascontiguousarray(faces, dtype=np.int32)
+    if len(f32):  # triangles in Z-order: a cell's triangles sit close together in memory
+        f32 = np.ascontiguousarray(f32[morton_order(v32[f32[:, 0]])])
+    x = np.ascontiguousarray(points, dtype=np.float64)
+    nrm = np.ascontiguousarray(normals, dtype=np.float64)
+    order = np.ascontiguousarray(morton_order(v32), dtype=np.int64)
+    sweep = _core.Sweep(v32, f32, v32, nrm, x, tmax, offset_scale(v32), cell_size, order, int(threads))
+    t1 = time.perf_counter()
+    totals: dict = {}
+    n = len(x)
+    chunk = max(8, -(-n // 25))  # ~25 calls: a progress bar, and whole nodes for every thread
+    with progress_bar("tracing (sweep)", n, enabled=progress is not False) as update:
+        for k0 in range(0, n, chunk):
+            k1 = min(n, k0 + chunk)
+            for k, val in sweep.run(k0, k1, int(threads)).items():
+                totals[k] = totals.get(k, 0) + val
+            update(k1)
+    bits = np.zeros((len(v32), words_per_vertex(n)), dtype=np.uint32)
+    sweep.bits(bits, int(threads))
+    t2 = time.perf_counter()
+    totals.update(seconds_build=t1 - t0, seconds_trace=t2 - t1, cell_size=math.ldexp(sweep.cell_size, e2),
+                  grid_entries=sweep.entries, seconds_binning_threads=sweep.seconds_binning)
     return bits, totals

@@ -14,6 +14,7 @@
 
 #include "../cuda/cuda_api.h"
 #include "grid_cpu.h"
+#include "sweep_cpu.h"
 #include "trace_cpu.h"
 
 namespace nb = nanobind;
@@ -59,12 +60,9 @@ nb::dict stats_dict(const TraceStats& s) {
   return d;
 }
 
-Receivers receivers(const HostGrid& g, const In<float, 3>& pos, const In<double, 3>& nrm,
-                    const In<double, 3>& dirs, float tmax, float scale,
-                    const std::optional<In1<int32_t>>& exclude,
-                    const std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>>& mask,
-                    const Bits& bits, int64_t r0, int64_t r1,
-                    const std::optional<In1<int64_t>>& order) {
+// The receivers and the nodes, as every host backend takes them.
+Receivers check_receivers(const In<float, 3>& pos, const In<double, 3>& nrm, const In<double, 3>& dirs, float tmax,
+                          float scale, const std::optional<In1<int64_t>>& order) {
   Receivers in;
   in.count = (int64_t)pos.shape(0);
   if ((int64_t)nrm.shape(0) != in.count) throw std::invalid_argument("normals: expected one per receiver");
@@ -81,6 +79,24 @@ Receivers receivers(const HostGrid& g, const In<float, 3>& pos, const In<double,
   in.n_dirs = (int)dirs.shape(0);
   in.tmax = tmax;
   in.scale = scale;
+  if (order) {
+    if ((int64_t)order->shape(0) != in.count) throw std::invalid_argument("order: expected one index per receiver");
+    std::vector<uint8_t> seen(in.count, 0);
+    for (int64_t i = 0; i < in.count; ++i) {
+      const int64_t r = order->data()[i];
+      if (r < 0 || r >= in.count || seen[r]) throw std::invalid_argument("order: not a permutation of the receivers");
+      seen[r] = 1;
+    }
+    in.order = order->data();
+  }
+  return in;
+}
+
+Receivers receivers(const In<float, 3>& pos, const In<double, 3>& nrm, const In<double, 3>& dirs, float tmax,
+                    float scale, const std::optional<In1<int32_t>>& exclude,
+                    const std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>>& mask,
+                    const Bits& bits, int64_t r0, int64_t r1, const std::optional<In1<int64_t>>& order) {
+  Receivers in = check_receivers(pos, nrm, dirs, tmax, scale, order);
   const int W = words_per_vertex(in.n_dirs);
   if ((int64_t)bits.shape(0) != in.count || (int)bits.shape(1) != W)
     throw std::invalid_argument("bits: expected shape (" + std::to_string(in.count) + ", " + std::to_string(W) + ")");
@@ -94,17 +110,6 @@ Receivers receivers(const HostGrid& g, const In<float, 3>& pos, const In<double,
       throw std::invalid_argument("mask: expected the shape of bits");
     in.mask = mask->data();
   }
-  if (order) {
-    if ((int64_t)order->shape(0) != in.count) throw std::invalid_argument("order: expected one index per receiver");
-    std::vector<uint8_t> seen(in.count, 0);
-    for (int64_t i = 0; i < in.count; ++i) {
-      const int64_t r = order->data()[i];
-      if (r < 0 || r >= in.count || seen[r]) throw std::invalid_argument("order: not a permutation of the receivers");
-      seen[r] = 1;
-    }
-    in.order = order->data();
-  }
-  (void)g;
   return in;
 }
 
@@ -152,7 +157,7 @@ NB_MODULE(_core, m) {
            int64_t r0, int64_t r1, float tmax, float scale, std::optional<In1<int32_t>> exclude,
            std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>> mask,
            std::string method, int threads, std::optional<In1<int64_t>> order) {
-          Receivers in = receivers(g, pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
+          Receivers in = receivers(pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
           Method me;
           if (method == "grid") me = Method::Grid;
           else if (method == "brute") me = Method::Brute;
@@ -174,7 +179,7 @@ NB_MODULE(_core, m) {
            std::optional<In1<int32_t>> exclude,
            std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>> mask, int threads,
            std::optional<In1<int64_t>> order) {
-          Receivers in = receivers(g, pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
+          Receivers in = receivers(pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
           if ((int64_t)moved.shape(0) != in.count) throw std::invalid_argument("moved: expected one flag per receiver");
           std::vector<uint64_t> changed;
           TraceStats s;
@@ -187,6 +192,43 @@ NB_MODULE(_core, m) {
         "grid"_a, "positions"_a, "normals"_a, "directions"_a, "bits"_a, "moved"_a, "r0"_a, "r1"_a,
         "tmax"_a, "scale"_a, "exclude"_a = nb::none(), "mask"_a = nb::none(), "threads"_a = 0,
         "order"_a = nb::none());
+
+  nb::class_<HostSweep>(m, "Sweep")
+      .def("__init__",
+           [](HostSweep* self, In<float, 3> vertices, In<int32_t, 3> faces, In<float, 3> pos, In<double, 3> nrm,
+              In<double, 3> dirs, float tmax, float scale, float cell_size, std::optional<In1<int64_t>> order,
+              int threads) {
+             require_mesh(vertices, faces);
+             if (faces.shape(0) >= (1ull << 32)) throw std::invalid_argument("faces: at most 2^32 - 1 triangles");
+             if (!std::isfinite(cell_size) || cell_size < 0) throw std::invalid_argument("cell_size must be finite and >= 0");
+             const Receivers in = check_receivers(pos, nrm, dirs, tmax, scale, order);
+             new (self) HostSweep(vertices.data(), (int64_t)vertices.shape(0), faces.data(), (int64_t)faces.shape(0),
+                                  in, cell_size, threads);
+           },
+           "vertices"_a, "faces"_a, "positions"_a, "normals"_a, "directions"_a, "tmax"_a, "scale"_a,
+           "cell_size"_a = 0.f, "order"_a = nb::none(), "threads"_a = 0)
+      .def("run",
+           [](HostSweep& s, int k0, int k1, int threads) {
+             TraceStats st;
+             {
+               nb::gil_scoped_release release;
+               st = s.run(k0, k1, threads);
+             }
+             return stats_dict(st);
+           },
+           "k0"_a, "k1"_a, "threads"_a = 0, "Sweep the nodes [k0, k1).")
+      .def("bits",
+           [](const HostSweep& s, Bits out, int threads) {
+             if ((int64_t)out.shape(0) != s.n_receivers() || (int)out.shape(1) != words_per_vertex(s.n_dirs()))
+               throw std::invalid_argument("bits: expected shape (" + std::to_string(s.n_receivers()) + ", " +
+                                           std::to_string(words_per_vertex(s.n_dirs())) + ")");
+             nb::gil_scoped_release release;
+             s.bits(out.data(), threads);
+           },
+           "out"_a, "threads"_a = 0)
+      .def_prop_ro("cell_size", &HostSweep::cell)
+      .def_prop_ro("entries", &HostSweep::entries)
+      .def_prop_ro("seconds_binning", &HostSweep::seconds_binning);
 
   m.def("cuda_info", []() {
     CudaInfo ci = cuda_info();

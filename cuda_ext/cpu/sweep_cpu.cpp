@@ -1,0 +1,314 @@
+#include "sweep_cpu.h"
+
+#include <omp.h>
+
+#include <sdprt/bits.h>
+#include <sdprt/sweep.h>
+#include <sdprt/trace.h>
+
+#include <algorithm>
+#include <cmath>
+#include <stdexcept>
+
+namespace sdprt {
+
+namespace {
+
+int thread_count(int threads) { return threads > 0 ? threads : omp_get_max_threads(); }
+
+int depth_class(const SweepFrame& f) { return 2 * f.ray.kz + (f.sign < 0.f ? 1 : 0); }
+
+// 2D cells per node: at most this many (the counts array of one thread), ~16 MB
+constexpr int64_t kMaxCells2D = int64_t(1) << 22;
+
+// A triangle in a cell, with what a ray checks before the ray test, so that a cell's list is read
+// in one sweep of memory: the largest depth key (a cell's list is sorted by it, far side first,
+// and a ray stops reading at the first triangle wholly behind it) and the padded 2D box.
+// The box is in fixed point, 1/16 of a cell (kSub), rounded down at both ends; the query rounds
+// its origin the same way, and floor is monotone, so the prefilter never drops a triangle whose
+// padded box holds the origin.
+struct Entry {
+  float hmax;
+  uint32_t tri;
+  uint16_t x0, x1, y0, y1;
+};
+constexpr float kSub = 16.f;
+constexpr int64_t kMaxCellsAxis = 4095;  // kSub * cells fits 16 bits
+
+// What one thread reuses from node to node.
+struct Scratch {
+  std::vector<float> P;        // per vertex: X, Y, H (and a float of padding)
+  std::vector<float> hmin;     // per triangle (only with max_distance)
+  std::vector<uint32_t> start;
+  std::vector<Entry> entries;
+};
+
+double mean_edge(const float* tri, int64_t n_faces) {
+  double sum = 0.0;
+  int64_t n = 0;
+  const int64_t stride = std::max<int64_t>(1, n_faces / 20000);
+  for (int64_t t = 0; t < n_faces; t += stride)
+    for (int e = 0; e < 3; ++e) {
+      const float* a = tri + 9 * t + 3 * e;
+      const float* b = tri + 9 * t + 3 * ((e + 1) % 3);
+      const double dx = (double)a[0] - b[0], dy = (double)a[1] - b[1], dz = (double)a[2] - b[2];
+      const double l = std::sqrt(dx * dx + dy * dy + dz * dz);
+      if (std::isfinite(l) && l > 0) {
+        sum += l;
+        ++n;
+      }
+    }
+  return n ? sum / (double)n : 0.0;
+}
+
+}  // namespace
+
+HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* faces, int64_t n_faces,
+                     const Receivers& in, float cell, int threads) {
+  verts_.assign(vertices, vertices + 3 * n_vertices);
+  faces_.assign(faces, faces + 3 * n_faces);
+  tri_.resize(9 * (size_t)n_faces);
+  n_recv_ = in.count;
+  n_dirs_ = in.n_dirs;
+  tmax_ = in.tmax;
+  const int nt = thread_count(threads);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t t = 0; t < n_faces; ++t)
+    for (int c = 0; c < 3; ++c)
+      for (int a = 0; a < 3; ++a) tri_[9 * t + 3 * c + a] = verts_[3 * (size_t)faces_[3 * t + c] + a];
+  origins_.resize(3 * (size_t)n_recv_);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t r = 0; r < n_recv_; ++r) {
+    const V3 o = receiver_origin(in.pos + 3 * r, in.nrm + 3 * r, in.scale);
+    origins_[3 * r] = o.x;
+    origins_[3 * r + 1] = o.y;
+    origins_[3 * r + 2] = o.z;
+  }
+  nrm_.assign(in.nrm, in.nrm + 3 * n_recv_);
+  dirs_.assign(in.dirs, in.dirs + 3 * n_dirs_);
+  if (in.order) order_.assign(in.order, in.order + n_recv_);
+  else {
+    order_.resize(n_recv_);
+    for (int64_t r = 0; r < n_recv_; ++r) order_[r] = r;
+  }
+  // About one mean edge: a ray's cell then holds a few triangles per layer of surface in front
+  // of it; the per-node binning grows as the cells shrink.
+  cell_ = cell > 0 ? cell : (float)mean_edge(tri_.data(), n_faces);
+  if (!(cell_ > 0) || !std::isfinite(cell_)) cell_ = 1.f;
+  // the triangles far side first for each class of nodes (kz, sign of d[kz]): H = sign * p[kz]
+  depth_faces_.resize(24 * (size_t)n_faces);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int c = 0; c < 6; ++c) {
+    const int kz = c >> 1;
+    const float sign = (c & 1) ? -1.f : 1.f;
+    std::vector<float> key(n_faces);
+    for (int64_t t = 0; t < n_faces; ++t) {
+      const float* p = tri_.data() + 9 * t;
+      key[t] = max_(max_(sign * p[kz], sign * p[3 + kz]), sign * p[6 + kz]);
+    }
+    std::vector<int32_t> o(n_faces);
+    for (int64_t t = 0; t < n_faces; ++t) o[t] = (int32_t)t;
+    std::stable_sort(o.begin(), o.end(), [&](int32_t a, int32_t b) { return key[a] > key[b]; });
+    int32_t* d = depth_faces_.data() + 4 * (size_t)c * n_faces;
+    for (int64_t i = 0; i < n_faces; ++i) {
+      const int32_t t = o[i];
+      d[4 * i] = faces_[3 * (size_t)t];
+      d[4 * i + 1] = faces_[3 * (size_t)t + 1];
+      d[4 * i + 2] = faces_[3 * (size_t)t + 2];
+      d[4 * i + 3] = t;
+    }
+  }
+  row_words_ = (n_recv_ + 31) / 32;
+  rows_.assign((size_t)n_dirs_ * row_words_, 0u);
+}
+
+TraceStats HostSweep::run(int k0, int k1, int threads) {
+  if (k0 < 0 || k1 > n_dirs_ || k0 > k1) throw std::invalid_argument("node range out of bounds");
+  const int64_t nv = (int64_t)verts_.size() / 3, nf = (int64_t)faces_.size() / 3;
+  const bool bounded = tmax_ < INFINITY;
+  // the largest coordinate magnitude, for the part of the padding that follows float precision
+  float M = 0.f;
+  for (float v : verts_) M = max_(M, absf(v));
+  for (float v : origins_) M = max_(M, absf(v));
+  TraceStats total;
+  int64_t entries_total = 0;
+  double bin_total = 0.0;
+#pragma omp parallel num_threads(thread_count(threads))
+  {
+    Scratch s;
+    s.P.assign(4 * (size_t)nv, 0.f);
+    if (bounded) s.hmin.resize(nf);
+    TraceStats st;
+    int64_t my_entries = 0;
+    double my_bin = 0.0;
+#pragma omp for schedule(dynamic, 1) nowait
+    for (int k = k0; k < k1; ++k) {
+      const double tb = omp_get_wtime();
+      const double* dk = dirs_.data() + 3 * k;
+      const SweepFrame f = make_sweep_frame(V3{(float)dk[0], (float)dk[1], (float)dk[2]}, tmax_);
+      uint32_t* row = rows_.data() + (size_t)k * row_words_;
+      std::fill(row, row + row_words_, 0u);
+      float xlo = INFINITY, xhi = -INFINITY, ylo = INFINITY, yhi = -INFINITY;
+      for (int64_t v = 0; v < nv; ++v) {
+        float* q = s.P.data() + 4 * v;
+        sweep_project(f, verts_.data() + 3 * v, q[0], q[1], q[2]);
+        xlo = min_(xlo, q[0]);
+        xhi = max_(xhi, q[0]);
+        ylo = min_(ylo, q[1]);
+        yhi = max_(yhi, q[1]);
+      }
+      // The padding covers the difference between these projections and the test's own sheared
+      // corners (a few ulps of M) by orders of magnitude, as the 3D grid's cell padding does.
+      float c = cell_;
+      const float pad0 = max_(c * (1.f / 64.f), M * (1.f / 65536.f));
+      int64_t nx = 1, ny = 1;
+      float x0 = 0.f, y0 = 0.f, inv = 1.f, pad = pad0;
+      const bool any = nf > 0 && xlo <= xhi;
+      if (any) {
+        for (;;) {
+          pad = max_(c * (1.f / 64.f), M * (1.f / 65536.f));
+          x0 = xlo - 2 * pad;
+          y0 = ylo - 2 * pad;
+          inv = 1.f / c;
+          nx = (int64_t)std::floor((double)(xhi + 2 * pad - x0) * inv) + 1;
+          ny = (int64_t)std::floor((double)(yhi + 2 * pad - y0) * inv) + 1;
+          if (nx * ny <= kMaxCells2D && nx <= kMaxCellsAxis && ny <= kMaxCellsAxis) break;
+          c *= 1.5f;
+        }
+      }
+      const int64_t ncell = any ? nx * ny : 0;
+      s.start.assign(ncell + 1, 0u);
+      if (any) {
+        // vertices in cell units: a triangle's box is then a min and max of these, less or more
+        // the padding (the rounding here is ~2^-11 cell at 4096 cells, the padding 1/64 cell)
+        for (int64_t v = 0; v < nv; ++v) {
+          float* q = s.P.data() + 4 * v;
+          q[0] = (q[0] - x0) * inv;
+          q[1] = (q[1] - y0) * inv;
+        }
+        const float padc = pad * inv;
+        // The scatter takes the triangles far side first: every node of one (kz, sign) class has
+        // the same depth keys, so one order per class, sorted once, leaves each cell's list sorted.
+        const int32_t* df = depth_faces_.data() + 4 * (size_t)depth_class(f) * nf;
+        const float* P = s.P.data();
+        // A triangle's padded 2D box in cell units (truncating non-negative values is floor,
+        // without a libm call), and the cells it covers.
+        auto entry_of = [&](const int32_t* fc, int32_t* rc) {
+          const float* A = P + 4 * (size_t)fc[0];
+          const float* B = P + 4 * (size_t)fc[1];
+          const float* C = P + 4 * (size_t)fc[2];
+          const float u0 = max_(0.f, min_(min_(A[0], B[0]), C[0]) - padc);
+          const float u1 = max_(0.f, max_(max_(A[0], B[0]), C[0]) + padc);
+          const float v0 = max_(0.f, min_(min_(A[1], B[1]), C[1]) - padc);
+          const float v1 = max_(0.f, max_(max_(A[1], B[1]), C[1]) + padc);
+          Entry e;
+          e.hmax = max_(max_(A[2], B[2]), C[2]);
+          e.tri = (uint32_t)fc[3];
+          e.x0 = (uint16_t)min_(65535.f, u0 * kSub);
+          e.x1 = (uint16_t)min_(65535.f, u1 * kSub);
+          e.y0 = (uint16_t)min_(65535.f, v0 * kSub);
+          e.y1 = (uint16_t)min_(65535.f, v1 * kSub);
+          rc[0] = (int32_t)u0;
+          rc[1] = (int32_t)v0;
+          rc[2] = (int32_t)min_<int64_t>(nx - 1, (int64_t)u1);
+          rc[3] = (int32_t)min_<int64_t>(ny - 1, (int64_t)v1);
+          return e;
+        };
+        // counts in the faces' own (Z-)order: the counts do not depend on it, and it reads P in
+        // neighbourhoods
+        uint32_t* cnt = s.start.data() + 1;
+        for (int64_t t = 0; t < nf; ++t) {
+          int32_t rc[4];
+          const int32_t fc[4] = {faces_[3 * t], faces_[3 * t + 1], faces_[3 * t + 2], (int32_t)t};
+          entry_of(fc, rc);
+          if (bounded) s.hmin[t] = min_(min_(P[4 * (size_t)fc[0] + 2], P[4 * (size_t)fc[1] + 2]), P[4 * (size_t)fc[2] + 2]);
+          for (int32_t y = rc[1]; y <= rc[3]; ++y)
+            for (int32_t x = rc[0]; x <= rc[2]; ++x) ++cnt[(size_t)y * nx + x];
+        }
+        for (int64_t i = 0; i < ncell; ++i) s.start[i + 1] += s.start[i];
+        const size_t n_entries = s.start[ncell];
+        if (s.entries.size() < n_entries) s.entries.resize(n_entries);
+        my_entries += (int64_t)n_entries;
+        // `start` is left holding each cell's end, and the cell before's end is its start
+        uint32_t* head = s.start.data();
+        Entry* out = s.entries.data();
+        for (int64_t i = 0; i < nf; ++i) {
+          int32_t rc[4];
+          const Entry e = entry_of(df + 4 * i, rc);
+          for (int32_t y = rc[1]; y <= rc[3]; ++y)
+            for (int32_t x = rc[0]; x <= rc[2]; ++x) out[head[(size_t)y * nx + x]++] = e;
+        }
+      }
+      my_bin += omp_get_wtime() - tb;
+
+      for (int64_t i = 0; i < n_recv_; ++i) {
+        const int64_t r = order_[i];
+        if (!in_front(nrm_.data() + 3 * r, dk)) {
+          ++st.rays_skipped_hemisphere;
+          continue;
+        }
+        ++st.rays_traced;
+        const float* op = origins_.data() + 3 * r;
+        bool occ = false;
+        if (any) {
+          float X, Y, H;
+          sweep_project(f, op, X, Y, H);
+          const float fx = (X - x0) * inv, fy = (Y - y0) * inv;
+          if (fx >= 0.f && fy >= 0.f && fx < (float)nx && fy < (float)ny) {
+            const size_t cell = (size_t)(int32_t)fy * nx + (size_t)(int32_t)fx;
+            const uint16_t qx = (uint16_t)(fx * kSub), qy = (uint16_t)(fy * kSub);
+            const uint32_t e0 = cell ? s.start[cell - 1] : 0u, e1 = s.start[cell];
+            ++st.cells_visited;
+            const RayPre ray = sweep_ray(f, V3{op[0], op[1], op[2]});
+            for (uint32_t e = e0; e < e1; ++e) {
+              const Entry& en = s.entries[e];
+              if (!(en.hmax > H)) break;
+              // the padded box: the same bound as the binning, at the origin instead of its cell
+              if (qx < en.x0 || qx > en.x1 || qy < en.y0 || qy > en.y1) continue;
+              if (bounded && !sweep_depth_may_hit(f, s.hmin[en.tri], en.hmax, H)) continue;
+              ++st.tri_tests;
+              if (hit_any(ray, tri_.data() + 9 * (size_t)en.tri)) {
+                occ = true;
+                break;
+              }
+            }
+          }
+        }
+        if (!occ) row[r >> 5] |= 1u << (r & 31);
+      }
+    }
+#pragma omp critical
+    {
+      total.add(st);
+      entries_total += my_entries;
+      bin_total += my_bin;
+    }
+  }
+  entries_ += entries_total;
+  seconds_bin_ += bin_total;
+  return total;
+}
+
+void HostSweep::bits(uint32_t* out, int threads) const {
+  const int W = words_per_vertex(n_dirs_);
+  const int64_t blocks = row_words_;
+  // 32 receivers x 32 nodes at a time: a 32x32 bit transpose
+#pragma omp parallel for num_threads(thread_count(threads)) schedule(static)
+  for (int64_t b = 0; b < blocks; ++b) {
+    for (int w = 0; w < W; ++w) {
+      uint32_t in[32];
+      for (int j = 0; j < 32; ++j) {
+        const int k = 32 * w + j;
+        in[j] = k < n_dirs_ ? rows_[(size_t)k * row_words_ + b] : 0u;
+      }
+      const int64_t r_end = min_<int64_t>(32, n_recv_ - 32 * b);
+      for (int64_t i = 0; i < r_end; ++i) {
+        uint32_t word = 0;
+        for (int j = 0; j < 32; ++j) word |= ((in[j] >> i) & 1u) << j;
+        out[(size_t)(32 * b + i) * W + w] = word;
+      }
+    }
+  }
+}
+
+}  // namespace sdprt

@@ -1,0 +1,50 @@
+// The sweep backend on the host (include/sdprt/sweep.h has the idea): design nodes in parallel
+// (OpenMP), each node's 2D grid built and queried by one thread, so each node's row of bits has one
+// writer. Bits come out node-major (one row of receivers per node) and are transposed at the end.
+#pragma once
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+#include "trace_cpu.h"
+
+namespace sdprt {
+
+class HostSweep {
+ public:
+  // vertices V x 3 and faces F x 3 (checked by the caller), receivers as for trace_host (no
+  // exclude, no mask: the sweep bakes whole meshes). cell: the 2D cell width, 0 = from the mesh.
+  HostSweep(const float* vertices, int64_t n_vertices, const int32_t* faces, int64_t n_faces,
+            const Receivers& in, float cell, int threads);
+
+  // Sweep the nodes [k0, k1): fills their rows.
+  TraceStats run(int k0, int k1, int threads);
+  // The bits, R x W, from the rows of every node.
+  void bits(uint32_t* out, int threads) const;
+
+  float cell() const { return cell_; }
+  int64_t n_receivers() const { return n_recv_; }
+  int n_dirs() const { return n_dirs_; }
+  int64_t entries() const { return entries_; }  // (cell, triangle) pairs, summed over swept nodes
+  double seconds_binning() const { return seconds_bin_; }  // thread-seconds
+
+ private:
+  std::vector<float> verts_;
+  std::vector<int32_t> faces_;
+  std::vector<float> tri_;      // F x 9: the corners, as every backend stores them
+  std::vector<float> origins_;  // R x 3: the offset ray origins
+  std::vector<double> nrm_;
+  std::vector<double> dirs_;
+  std::vector<int64_t> order_;
+  std::vector<int32_t> depth_faces_;  // 6 x F x 4: (a, b, c, triangle) far side first, per class
+  int n_dirs_ = 0;
+  int64_t n_recv_ = 0;
+  float tmax_ = INFINITY;
+  float cell_ = 0.f;
+  int64_t row_words_ = 0;
+  std::vector<uint32_t> rows_;  // N x ceil(R/32)
+  int64_t entries_ = 0;
+  double seconds_bin_ = 0.0;
+};
+
+}  // namespace sdprt

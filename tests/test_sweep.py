@@ -1,0 +1,159 @@
+"""The sweep backend (cuda_ext/include/sdprt/sweep.h): a 2D grid across each design node only
+prunes, so its bits equal brute force's, bit for bit, whatever the cell size and thread count."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import random_rotation
+from sdprt import mesh as M
+from sdprt import visibility as V
+
+
+def sweep(v, f, n, x, **kw):
+    return V.trace_sweep(v, f, n, x, progress=False, **kw)
+
+
+def brute(v, f, n, x, **kw):
+    return V.trace_cpu(v, f, n, x, method="brute", progress=False, **kw)
+
+
+def soup(rng, n_tri, spread=1.0, size=0.3):
+    c = rng.uniform(-spread, spread, size=(n_tri, 1, 3))
+    v = (c + rng.normal(scale=size, size=(n_tri, 3, 3))).reshape(-1, 3)
+    f = np.arange(3 * n_tri).reshape(-1, 3)
+    n = rng.normal(size=v.shape)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return v, f, n
+
+
+def n_set(bits):
+    return int(np.unpackbits(bits.view(np.uint8)).sum())
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_sweep_equals_brute_random_soups(seed, t21):
+    rng = np.random.default_rng(seed)
+    x, _ = t21
+    v, f, n = soup(rng, 300)
+    ref, sb = brute(v, f, n, x)
+    assert 0 < n_set(ref) < ref.size * 32
+    for cell in (0.0, 0.02, 0.3, 5.0):
+        for threads in (1, 2):
+            b, s = sweep(v, f, n, x, cell_size=cell, threads=threads)
+            assert np.array_equal(b, ref), f"cell {cell} threads {threads}"
+            assert s["rays_traced"] == sb["rays_traced"]
+            assert s["rays_skipped_hemisphere"] == sb["rays_skipped_hemisphere"]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_sweep_equals_brute_closed_meshes_under_motion(seed, t21):
+    rng = np.random.default_rng(200 + seed)
+    x, _ = t21
+    parts = [trimesh.creation.icosphere(2, radius=0.5), trimesh.creation.box((1.5, 0.2, 1.5)),
+             trimesh.creation.torus(0.6, 0.15, major_sections=24, minor_sections=12)]
+    offs = [(0, 0.5, 0), (0, -0.1, 0), (0.3, 0.5, 0.1)]
+    m = trimesh.util.concatenate([p.apply_translation(o) for p, o in zip(parts, offs)])
+    v = m.vertices @ random_rotation(rng).T + rng.uniform(-50, 50, size=3)
+    n = M.area_weighted_normals(v, m.faces)
+    ref, _ = brute(v, m.faces, n, x)
+    b, _ = sweep(v, m.faces, n, x)
+    assert np.array_equal(b, ref)
+
+
+def test_sweep_equals_cpu_and_brute_on_shared_meshes(shared, t21):
+    x, _ = t21
+    rng = np.random.default_rng(11)
+    for name in ("spot", "stanford-bunny", "buddha-100k"):
+        m = M.load_mesh(shared / "reference" / f"{name}.ply")
+        b, s = sweep(m.vertices, m.faces, m.normals, x)
+        c, _ = V.trace_cpu(m.vertices, m.faces, m.normals, x, progress=False)
+        assert np.array_equal(b, c), name
+        idx = rng.choice(m.n_vertices, size=24, replace=False)
+        r, _ = brute(m.vertices, m.faces, m.normals, x, receivers=idx)
+        assert np.array_equal(b[idx], r), name
+        # the depth order and the 2D boxes prune: far fewer tests than triangles per ray
+        assert s["triangle_tests"] < 20 * s["rays_traced"]
+
+
+def test_sweep_max_distance_and_degenerate_triangles(t21):
+    x, _ = t21
+    rng = np.random.default_rng(4)
+    v, f, n = soup(rng, 200)
+    p = v[0]
+    deg = np.array([p - [1, 0, 0], p, p + [1, 0, 0], p, p, p])  # collinear, and a point
+    v2 = np.concatenate([v, deg])
+    f2 = np.concatenate([f, np.arange(6).reshape(2, 3) + len(v)])
+    n2 = np.concatenate([n, np.tile([0.0, 1.0, 0.0], (6, 1))])
+    for d in (np.inf, 0.05, 0.4, 1.5):
+        ref, _ = brute(v2, f2, n2, x, max_distance=d)
+        b, _ = sweep(v2, f2, n2, x, max_distance=d)
+        assert np.array_equal(b, ref), f"max_distance {d}"
+
+
+def test_sweep_large_plane_caps_its_cells(t21):
+    """A plane a million times wider than the model's triangles would ask for ~10^12 cells at the
+    mesh's mean edge; the grid grows its cells instead, and the bits stay exact."""
+    x, _ = t21
+    s = trimesh.creation.icosphere(2, radius=0.01)
+    big = np.array([[-1e4, -0.02, -1e4], [1e4, -0.02, -1e4], [1e4, -0.02, 1e4], [-1e4, -0.02, 1e4]])
+    v = np.concatenate([s.vertices, big])
+    f = np.concatenate([s.faces, np.array([[0, 2, 1], [0, 3, 2]]) + len(s.vertices)])
+    n = M.area_weighted_normals(v, f)
+    ref, _ = brute(v, f, n, x)
+    b, _ = sweep(v, f, n, x)
+    assert np.array_equal(b, ref)
+
+
+def test_sweep_power_of_two_scaling_is_exact(shared, t21):
+    x, _ = t21
+    m = M.load_mesh(shared / "reference" / "spot.ply")
+    v32 = m.vertices.astype(np.float32).astype(np.float64)
+    ref, _ = sweep(v32, m.faces, m.normals, x)
+    for k in (-100, 100):
+        b, _ = sweep(v32 * 2.0 ** k, m.faces, m.normals, x)
+        assert np.array_equal(ref, b), f"scale 2^{k}"
+
+
+def test_sweep_through_bake_and_the_command(tmp_path, t21):
+    x, w = t21
+    m = trimesh.creation.icosphere(2)
+    r = V.bake(m.vertices, m.faces, None, x, w, backend="sweep", progress=False)
+    c = V.bake(m.vertices, m.faces, None, x, w, backend="cpu", progress=False)
+    assert r.backend == "sweep" and np.array_equal(r.bits, c.bits)
+    path = tmp_path / "ico.ply"
+    m.export(path)
+    out = tmp_path / "o.npz"
+    p = subprocess.run([sys.executable, "-m", "sdprt", "bake", str(path), "--backend", "sweep", "--out", str(out)],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    info = json.loads(p.stdout.strip().splitlines()[-1])
+    lm = M.load_mesh(path)  # the file's own (float32, with normals) copy of the mesh
+    c = V.bake(lm.vertices, lm.faces, lm.normals, x, w, backend="cpu", progress=False)
+    assert info["backend"] == "sweep" and info["rays_traced"] == c.stats["rays_traced"]
+    assert np.array_equal(np.load(out)["bits"], c.bits)
+
+
+def test_sweep_core_boundary_refuses_bad_input(t21):
+    from sdprt import _core
+
+    x, _ = t21
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    n = np.tile([0.0, 0.0, 1.0], (3, 1))
+    with pytest.raises(ValueError, match="out of range"):
+        _core.Sweep(v, np.array([[0, 1, 7]], np.int32), v, n, x, np.inf, 1.0)
+    bad = v.copy()
+    bad[2, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        _core.Sweep(bad, np.array([[0, 1, 2]], np.int32), v, n, x, np.inf, 1.0)
+    with pytest.raises(ValueError, match="max_distance"):
+        _core.Sweep(v, np.array([[0, 1, 2]], np.int32), v, n, x, -1.0, 1.0)
+    s = _core.Sweep(v, np.array([[0, 1, 2]], np.int32), v, n, x, np.inf, 1.0)
+    with pytest.raises(ValueError, match="node range"):
+        s.run(0, len(x) + 1)
+    with pytest.raises(ValueError, match="bits: expected shape"):
+        s.bits(np.zeros((2, 8), np.uint32))
