@@ -6,19 +6,21 @@ from __future__ import annotations
 import numpy as np
 
 from .. import backend_info, designs
-from ..visibility import trace_cpu, unpack_bits
+from ..visibility import trace_cpu, trace_sweep, unpack_bits
 from . import peers
 from .common import best_of
 
 
 def whole_bakes(mesh, t: int, repeat: int, log=print) -> dict:
-    """cpu (grid build + trace) and Embree (BVH build + trace) on one mesh, best of `repeat`;
-    the fraction of hemisphere bits on which they disagree."""
+    """cpu (grid build + trace), sweep (one 2D grid per node + its queries) and Embree (BVH build +
+    trace) on one mesh, best of `repeat`; the fraction of hemisphere bits on which they disagree."""
     x, _ = designs.load(t)
     (bits, st), cpu_s = best_of(lambda: trace_cpu(mesh.vertices, mesh.faces, mesh.normals, x, progress=False), repeat)
+    (sbits, sst), sweep_s = best_of(lambda: trace_sweep(mesh.vertices, mesh.faces, mesh.normals, x, progress=False), repeat)
     row = {"mesh": mesh.name, "vertices": mesh.n_vertices, "faces": mesh.n_faces, "t": t, "N": len(x),
            "rays": int(st["rays_traced"]), "cpu_s": cpu_s, "cpu_build_s": st["seconds_build"],
-           "cpu_mrays_s": st["rays_traced"] / cpu_s / 1e6}
+           "cpu_mrays_s": st["rays_traced"] / cpu_s / 1e6, "sweep_s": sweep_s,
+           "sweep_mrays_s": sst["rays_traced"] / sweep_s / 1e6, "sweep_equals_cpu": bool(np.array_equal(sbits, bits))}
     ok, why = peers.embree_available()
     if ok:
         rays, vi, ki = peers.hemisphere_rays(mesh.vertices, mesh.normals, x)
@@ -28,11 +30,11 @@ def whole_bakes(mesh, t: int, repeat: int, log=print) -> dict:
             whole, trace = min(whole, first), min(trace, tr)  # first = scene + BVH build + one trace
         vis = unpack_bits(bits, len(x))[vi, ki]
         row.update(embree_s=whole, embree_trace_s=trace, embree_build_s=max(0.0, whole - trace),
-                   embree_mrays_s=len(rays) / whole / 1e6, ratio=cpu_s / whole,
+                   embree_mrays_s=len(rays) / whole / 1e6, ratio=cpu_s / whole, sweep_ratio=sweep_s / whole,
                    bit_disagreement=float(np.mean(vis == occ)), embree_rays=len(rays))
     else:
         row["embree"] = why
-    log(f"  whole bake {mesh.name}: cpu {cpu_s * 1e3:.0f} ms" +
+    log(f"  whole bake {mesh.name}: cpu {cpu_s * 1e3:.0f} ms, sweep {sweep_s * 1e3:.0f} ms" +
         (f", Embree {row['embree_s'] * 1e3:.0f} ms, disagreement {row['bit_disagreement']:.4%}" if ok else f" ({why})"))
     return row
 
@@ -76,6 +78,8 @@ def side_by_side(mesh, t: int, brute_subset: int, gl_resolutions, gl_subset: int
         add("embree (open3d)", embree_ms / 1e3, ref, None, "scene + BVH build + trace")
     (_, _), cpu_s = best_of(lambda: trace_cpu(mesh.vertices, mesh.faces, mesh.normals, x, progress=False), repeat)
     add("cpu grid", cpu_s, ref if ref_name == "cpu" else unpack_bits(cpu_bits, len(x)), None, "grid build + trace")
+    (sb, _), sw_s = best_of(lambda: trace_sweep(mesh.vertices, mesh.faces, mesh.normals, x, progress=False), repeat)
+    add("sweep", sw_s, unpack_bits(sb, len(x)), None, f"2D grid per node + queries; bits == cpu: {np.array_equal(sb, cpu_bits)}")
     rng = np.random.default_rng(0)
     idx = np.sort(rng.choice(V, min(V, brute_subset), replace=False))
     (bb, _), bs = best_of(lambda: trace_cpu(mesh.vertices, mesh.faces, mesh.normals, x, method="brute",

@@ -282,21 +282,29 @@ def methods_section(res) -> list[str]:
         for r in res["whole"]:
             rows.append([r["mesh"], r["vertices"], r["faces"], r["rays"], _f(r["cpu_s"] * 1e3, "{:.0f}"),
                          _f(r["cpu_build_s"] * 1e3, "{:.0f}"), _f(r["cpu_mrays_s"], "{:.2f}"),
+                         _f(r["sweep_s"] * 1e3, "{:.0f}"), _f(r["sweep_mrays_s"], "{:.2f}"),
                          _f(r.get("embree_s", 0) * 1e3 if "embree_s" in r else None, "{:.0f}"),
                          _f(r.get("embree_build_s", 0) * 1e3 if "embree_s" in r else None, "{:.0f}"),
                          _f(r.get("embree_mrays_s"), "{:.2f}"), _f(r.get("ratio"), "{:.2f}"),
-                         _f(r.get("bit_disagreement"), "{:.4%}") or r.get("embree", "")])
-        L.append("Whole bakes, best of 3: cpu = grid build + trace; Embree = scene + BVH build + trace.")
+                         _f(r.get("sweep_ratio"), "{:.2f}"),
+                         _f(r.get("bit_disagreement"), "{:.4%}") or r.get("embree", ""),
+                         "yes" if r.get("sweep_equals_cpu") else "**no**"])
+        L.append("Whole bakes, best of the repeats: cpu = grid build + trace; sweep = a 2D grid per design node "
+                 "+ its queries (same bits as cpu and brute); Embree = scene + BVH build + trace.")
         L.append("")
-        L.append(_table(["mesh", "V", "F", "rays", "cpu ms", "cpu build ms", "cpu Mrays/s", "Embree ms",
-                         "Embree build ms", "Embree Mrays/s", "cpu / Embree", "bits differ"], rows))
+        L.append(_table(["mesh", "V", "F", "rays", "cpu ms", "cpu build ms", "cpu Mrays/s", "sweep ms",
+                         "sweep Mrays/s", "Embree ms", "Embree build ms", "Embree Mrays/s", "cpu / Embree",
+                         "sweep / Embree", "bits differ (cpu vs Embree)", "sweep bits == cpu"], rows))
         L.append("")
-        ratios = [r["ratio"] for r in res["whole"] if "ratio" in r]
-        if ratios:
-            L.append(f"- cpu against Embree on whole bakes: cpu/Embree time ratio {min(ratios):.2f} to {max(ratios):.2f} "
-                     f"(< 1 means cpu is faster; the goal of issue 3, 1.5x faster than Embree, is a ratio <= 0.67): "
+        for key, who in (("ratio", "cpu"), ("sweep_ratio", "sweep")):
+            ratios = [r[key] for r in res["whole"] if key in r]
+            if not ratios:
+                continue
+            L.append(f"- {who} against Embree on whole bakes: time ratio {min(ratios):.2f} to {max(ratios):.2f} "
+                     f"(< 1 means {who} is faster; the goal of issue 3, 1.5x faster than Embree, is a ratio <= 0.67): "
                      + ("met on every mesh." if max(ratios) <= 1 / 1.5 else "**not met** on "
-                        + ", ".join(r["mesh"] for r in res["whole"] if r.get("ratio", 0) > 1 / 1.5) + "."))
+                        + ", ".join(r["mesh"] for r in res["whole"] if r.get(key, 0) > 1 / 1.5) + "."))
+        if any("ratio" in r for r in res["whole"]):
             L.append("")
         else:
             L.append(f"- Embree through Open3D is absent: {res['machine']['embree']}")
