@@ -39,7 +39,7 @@ if(SDPRT_CUDA)
 endif()
 
 if(SDPRT_HAVE_CUDA)
-  nanobind_add_module(_core NB_STATIC ${SDPRT_CPU_SOURCES} cuda_ext/cuda/trace_cuda.cu)
+  nanobind_add_module(_core NB_STATIC ${SDPRT_CPU_SOURCES} cuda_ext/cuda/trace_cuda.cu cuda_ext/cuda/retrace_cuda.cu)
   target_compile_definitions(_core PRIVATE SDPRT_WITH_CUDA=1)
   set_target_properties(_core PROPERTIES CUDA_SEPARABLE_COMPILATION OFF)
   target_link_libraries(_core PRIVATE CUDA::cudart_static)

@@ -30,7 +30,8 @@ def test_cuda_refused_without_device_never_falls_back():
         V.bake(m.vertices, m.faces, None, x, backend="cuda")
     # 'auto' is the explicit choice that picks what can run
     r = V.bake(m.vertices, m.faces, None, x, backend="auto")
-    assert r.backend == "cpu"
+    assert r.backend == "sweep"  # the fastest exact CPU backend, same bits as cpu
+    assert np.array_equal(r.bits, V.bake(m.vertices, m.faces, None, x, backend="cpu").bits)
 
 
 def test_cuda_compiled_when_nvcc_was_found():
@@ -105,3 +106,46 @@ def test_bake_cli_cuda_exit_code_without_device(tmp_path):
     m.export(p)
     r = subprocess.run([sys.executable, "-m", "sdprt", "bake", str(p), "--backend", "cuda"], capture_output=True, text=True)
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "cannot run" in r.stderr
+
+
+@gpu
+@pytest.mark.gpu
+@pytest.mark.parametrize("seed", range(3))
+def test_cuda_dynamic_scene_equals_cpu_under_random_motion(seed):
+    """Issue 7 on the device: after random rigid motions and deformations, the cuda backend's
+    incremental bits equal the cpu backend's and a full bake's, and the changed words agree."""
+    from test_dynamic import make_scene
+
+    from sdprt import designs
+    from sdprt.dynamic import DynamicScene
+
+    x, w = designs.load(7)
+    scene = make_scene(seed, max_distance=None if seed % 2 else 1.5)
+    dev = DynamicScene(scene, x, w, backend="cuda")
+    cpu = DynamicScene(scene, x, w, backend="cpu")
+    dev.bake_full(0)
+    cpu.bake_full(0)
+    assert np.array_equal(dev.bits(), cpu.bits())
+    for t in range(1, 6):
+        ra, rb = dev.step(t), cpu.step(t)
+        assert np.array_equal(dev.bits(), cpu.bits()), f"seed {seed} step {t}"
+        assert np.array_equal(np.sort(ra.changed_words), np.sort(rb.changed_words))
+        assert ra.counters["rays_traced_cross"] == rb.counters["rays_traced_cross"]
+        full = DynamicScene(scene, x, w, backend="cuda")
+        full.bake_full(t)
+        assert np.array_equal(dev.bits(), full.bits())
+
+
+@gpu
+@pytest.mark.gpu
+def test_cuda_shipped_scene_incremental_equals_full(tmp_path):
+    for name in ("default", "flag"):
+        out = {}
+        for inc in (False, True):
+            o = tmp_path / f"{name}-{inc}.npz"
+            cmd = [sys.executable, "-m", "sdprt", "bake", name, "--t", "21", "--frame", "6", "--backend", "cuda",
+                   "--out", str(o)] + (["--incremental"] if inc else [])
+            p = subprocess.run(cmd, capture_output=True, text=True)
+            assert p.returncode == 0, p.stderr
+            out[inc] = np.load(o)["bits"]
+        assert np.array_equal(out[False], out[True]), name

@@ -261,3 +261,51 @@ def test_bake_command_on_scene_incremental_matches_full(tmp_path):
     p = subprocess.run([sys.executable, "-m", "sdprt", "bake", "default", "--frame", "100000"],
                        capture_output=True, text=True)
     assert p.returncode == 1 and "past the scene's last frame" in p.stderr
+
+
+# -- the cuda backend of dynamic scenes -----------------------------------------------------------
+
+def test_cuda_backend_refused_clearly_without_device():
+    import sdprt
+
+    if sdprt.backends()["cuda"]["available"]:
+        pytest.skip("a CUDA device is present")
+    x, w = designs.load(5)
+    with pytest.raises(RuntimeError, match="backend 'cuda' cannot run here"):
+        DynamicScene(make_scene(0), x, w, backend="cuda")
+    with pytest.raises(ValueError, match="'cpu' or 'cuda'"):
+        DynamicScene(make_scene(0), x, w, backend="gl-depth")
+    assert DynamicScene(make_scene(0), x, w, backend="auto").backend == "cpu"
+
+
+def test_cuda_wiring_with_the_host_standing_in_for_the_device(monkeypatch):
+    """What DynamicScene hands the device, checked without one: a stand-in for _core.cuda_retrace
+    that runs the host's retrace on the same arguments (moved=None: every receiver moved) must give
+    the cpu backend's bits, counters and changed words step for step. The kernel itself is tested
+    on a GPU (tests/test_cuda.py)."""
+    from sdprt import _core, backend_info
+
+    calls = {"full": 0, "inc": 0}
+
+    def stand_in(g, pos, nrm, dirs, bits, moved, r0, r1, tmax, scale, exclude=None, mask=None, order=None):
+        calls["full" if moved is None else "inc"] += 1
+        m = np.ones(len(pos), np.uint8) if moved is None else moved
+        return _core.retrace(g, pos, nrm, dirs, bits, m, r0, r1, tmax, scale, exclude, mask, 1, order)
+
+    real_status = backend_info.status
+    monkeypatch.setattr(_core, "cuda_retrace", stand_in, raising=False)
+    monkeypatch.setattr(backend_info, "status",
+                        lambda n: {"compiled": True, "available": True, "reason": ""} if n == "cuda" else real_status(n))
+    x, w = designs.load(7)
+    scene = make_scene(3)
+    dev = DynamicScene(scene, x, w, backend="cuda")
+    cpu = DynamicScene(scene, x, w, backend="cpu")
+    a, b = dev.bake_full(0), cpu.bake_full(0)
+    assert np.array_equal(dev.bits(), cpu.bits())
+    assert a.counters["rays_traced_self"] == b.counters["rays_traced_self"]
+    for t in range(1, 5):
+        ra, rb = dev.step(t), cpu.step(t)
+        assert np.array_equal(dev.bits(), cpu.bits()), t
+        assert np.array_equal(np.sort(ra.changed_words), np.sort(rb.changed_words)), t
+        assert ra.rays_traced == rb.rays_traced, t
+    assert calls["full"] > 0 and calls["inc"] > 0

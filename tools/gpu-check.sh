@@ -28,4 +28,4 @@ cd /tmp
 set +e  # report both the tests and the benchmark, whatever the tests say
 python3 -c "import sdprt; print(sdprt.__file__, sdprt.backends()['cuda'])"
 SDPRT_SHARED=$(cd "$OLDPWD" && cd "$SHARED" && pwd) python3 -m pytest "$OLDPWD/tests/test_cuda.py" -q -m gpu -p no:cacheprovider --rootdir "$OLDPWD" 2>&1 | tee "$OUT/gpu-tests.log" | tail -15
-python3 -m sdprt.bench.gpu --shared "$(cd "$OLDPWD" && cd "$SHARED" && pwd)" --json "$OUT/gpu-bench.json" 2>&1 | tee "$OUT/gpu-bench.log" | tail -12
+python3 -m sdprt.bench.gpu --shared "$(cd "$OLDPWD" && cd "$SHARED" && pwd)" --json "$OUT/gpu-bench.json" 2>&1 | tee "$OUT/gpu-bench.log" | tail -40

@@ -74,8 +74,21 @@ class DynamicScene:
                  threads: int = 0, backend: str = "cpu"):
         from . import _core
 
-        if backend not in ("cpu", "brute"):
-            raise ValueError(f"dynamic scenes run on the 'cpu' backend (asked for {backend!r})")
+        if backend == "auto":
+            from .backend_info import status
+
+            backend = "cuda" if status("cuda")["available"] else "cpu"
+        if backend not in ("cpu", "cuda"):
+            raise ValueError(f"dynamic scenes run on the 'cpu' or 'cuda' backend (asked for {backend!r})")
+        if backend == "cuda":
+            from .backend_info import status
+
+            info = status("cuda")
+            if not info["available"]:
+                raise RuntimeError(f"backend 'cuda' cannot run here: {info['reason']}")
+        # Both backends share the host's hash grid and its in-place update; `cuda` traces and
+        # retraces on the device over a mirror of it (cuda_ext/cuda/retrace_cuda.cu).
+        self.backend = backend
         self._core = _core
         self.scene = scene
         if points is None:
@@ -110,6 +123,21 @@ class DynamicScene:
         self.states: list[ObjectState] = []
         self.local_grids = []
         self.world_grid = None
+
+    # -- where the rays run: the host, or the device over a mirror of the host's grid --------
+    def _trace(self, g, pos, nrm, dirs, bits, tmax, scale, exclude, mask, order) -> dict:
+        if self.backend == "cuda":  # a retrace in which every receiver moved is a full trace
+            return self._core.cuda_retrace(g, pos, nrm, dirs, bits, None, 0, len(pos), tmax, scale, exclude, mask,
+                                           order)[0]
+        return self._core.trace(g, pos, nrm, dirs, bits, 0, len(pos), tmax, scale, exclude, mask, "grid",
+                                self.threads, order)
+
+    def _retrace(self, g, pos, nrm, dirs, bits, moved, tmax, scale, exclude, mask, order):
+        m = np.ascontiguousarray(moved, dtype=np.uint8)
+        if self.backend == "cuda":
+            return self._core.cuda_retrace(g, pos, nrm, dirs, bits, m, 0, len(pos), tmax, scale, exclude, mask, order)
+        return self._core.retrace(g, pos, nrm, dirs, bits, m, 0, len(pos), tmax, scale, exclude, mask, self.threads,
+                                  order)
 
     # -- the inputs of a state ---------------------------------------------------------------
     def _inputs(self, i: int, t: float):
@@ -150,8 +178,8 @@ class DynamicScene:
             g = core.Grid(lp, self.local_faces[i], None, 0.0, self.threads)
             self.local_grids.append(g)
             S = np.zeros((o.n_vertices, self.W), np.uint32)
-            s = core.trace(g, lp, ln, self.points, S, 0, len(lp), self._tmax_local(i), offset_scale(lp),
-                           None, None, "grid", self.threads, self.orders[i])
+            s = self._trace(g, lp, ln, self.points, S, self._tmax_local(i), offset_scale(lp), None, None,
+                            self.orders[i])
             _add(counters, s, "self", per[i])
             C = np.full((o.n_vertices, self.W), 0xFFFFFFFF, np.uint32)
             self.states.append(ObjectState(lp, ln, wp, wn, R, S, C))
@@ -160,10 +188,9 @@ class DynamicScene:
             self.world_grid = core.Grid(allpos, self._faces_world, self._face_object, 0.0, self.threads)
             for i, st in enumerate(self.states):
                 st.cross_bits = np.zeros_like(st.self_bits)
-                s = core.trace(self.world_grid, st.world_pos, st.world_nrm, self.directions(i), st.cross_bits,
-                               0, len(st.world_pos), self._tmax_world(), offset_scale(st.world_pos),
-                               np.full(len(st.world_pos), i, np.int32), st.self_bits, "grid", self.threads,
-                               self.orders[i])
+                s = self._trace(self.world_grid, st.world_pos, st.world_nrm, self.directions(i), st.cross_bits,
+                                self._tmax_world(), offset_scale(st.world_pos),
+                                np.full(len(st.world_pos), i, np.int32), st.self_bits, self.orders[i])
                 _add(counters, s, "cross", per[i])
         self.t = float(t)
         return StepReport(self.t, counters, time.perf_counter() - t0, per)
@@ -196,8 +223,8 @@ class DynamicScene:
                 g = core.Grid(lp, self.local_faces[i], None, 0.0, self.threads)
                 self.local_grids[i] = g
                 st.self_bits = np.zeros_like(old_bits)
-                s = core.trace(g, lp, ln, self.points, st.self_bits, 0, len(lp), self._tmax_local(i),
-                               offset_scale(lp), None, None, "grid", self.threads, self.orders[i])
+                s = self._trace(g, lp, ln, self.points, st.self_bits, self._tmax_local(i), offset_scale(lp),
+                                None, None, self.orders[i])
                 counters["full_rebakes"] += 1
                 counters["triangles_moved"] += o.n_faces
                 words = np.flatnonzero((st.self_bits != old_bits).ravel())
@@ -205,9 +232,8 @@ class DynamicScene:
                 g = self.local_grids[i]
                 counters["triangles_moved"] += g.update(lp, self.threads)
                 counters["dirty_cells"] += g.dirty_cells
-                s, words = core.retrace(g, lp, ln, self.points, st.self_bits, moved.astype(np.uint8), 0, len(lp),
-                                        self._tmax_local(i), offset_scale(lp), None, None, self.threads,
-                                        self.orders[i])
+                s, words = self._retrace(g, lp, ln, self.points, st.self_bits, moved, self._tmax_local(i),
+                                         offset_scale(lp), None, None, self.orders[i])
             _add(counters, s, "self", per[i])
             sc = moved.copy()
             sc[np.asarray(words, np.int64) // self.W] = True
@@ -231,9 +257,9 @@ class DynamicScene:
                     counters["rays_skipped_static"] += o.n_vertices * len(self.points)
                     per[i]["rays_skipped_static"] += o.n_vertices * len(self.points)
                     continue
-                s, _ = core.retrace(self.world_grid, wp, wn, self.directions(i), st.cross_bits,
-                                    moved.astype(np.uint8), 0, len(wp), self._tmax_world(), offset_scale(wp),
-                                    np.full(len(wp), i, np.int32), st.self_bits, self.threads, self.orders[i])
+                s, _ = self._retrace(self.world_grid, wp, wn, self.directions(i), st.cross_bits, moved,
+                                     self._tmax_world(), offset_scale(wp), np.full(len(wp), i, np.int32),
+                                     st.self_bits, self.orders[i])
                 _add(counters, s, "cross", per[i])
             for i, st in enumerate(self.states):
                 diff = np.flatnonzero(((st.self_bits & st.cross_bits) != before[i]).ravel())
@@ -272,7 +298,7 @@ class DynamicScene:
 
 
 def run_to_frame(scene, frame: int, incremental: bool, points=None, weights=None, max_distance=None,
-                 threads: int = 0, progress=None):
+                 threads: int = 0, progress=None, backend: str = "cpu"):
     """State at `frame`: a full bake, or a full bake of frame 0 then incremental steps to it."""
     from .progress import progress_bar
 
@@ -280,7 +306,7 @@ def run_to_frame(scene, frame: int, incremental: bool, points=None, weights=None
         raise ValueError(f"--frame must be >= 0, got {frame}")
     if frame >= scene.n_frames:
         raise ValueError(f"--frame {frame} is past the scene's last frame ({scene.n_frames - 1})")
-    dyn = DynamicScene(scene, points, weights, max_distance, threads)
+    dyn = DynamicScene(scene, points, weights, max_distance, threads, backend=backend)
     steps: list[StepReport] = []
     if not incremental:
         first = dyn.bake_full(scene.frame_time(frame))
@@ -303,8 +329,8 @@ def bake_scene_cli(args) -> int:
 
     t_start = time.perf_counter()
     scene = load_scene(args.input)
-    if args.backend not in ("cpu", "auto"):
-        raise ValueError(f"scene bakes run on the cpu backend; --backend {args.backend} is for mesh files")
+    if args.backend not in ("cpu", "cuda", "auto"):
+        raise ValueError(f"scene bakes run on the cpu or cuda backend; --backend {args.backend} is for mesh files")
     if args.points is not None:
         from . import designs
 
@@ -316,7 +342,7 @@ def bake_scene_cli(args) -> int:
     frame = 0 if args.frame is None else int(args.frame)
     md = None if math.isinf(args.max_distance) else args.max_distance
     dyn, first, steps = run_to_frame(scene, frame, args.incremental, points, weights, md, args.threads,
-                                     progress=False if args.no_progress else None)
+                                     progress=False if args.no_progress else None, backend=args.backend)
     bits = dyn.bits()
     ao = dyn.ao()
     aon = dyn.ao(normalized=True)
@@ -331,7 +357,7 @@ def bake_scene_cli(args) -> int:
     info = {
         "input": str(args.input), "scene": scene.name, "out": str(out), "frame": frame,
         "incremental": bool(args.incremental), "vertices": int(dyn.offsets[-1]), "faces": int(sum(o.n_faces for o in dyn.objects)),
-        "objects": len(dyn.objects), "directions": len(dyn.points), "backend": "cpu",
+        "objects": len(dyn.objects), "directions": len(dyn.points), "backend": dyn.backend,
         "rays_traced": int(c["rays_traced_self"] + c["rays_traced_cross"]),
         "rays_traced_self": int(c["rays_traced_self"]), "rays_traced_cross": int(c["rays_traced_cross"]),
         "rays_skipped_hemisphere": int(c["rays_skipped_hemisphere"]),

@@ -230,6 +230,27 @@ NB_MODULE(_core, m) {
       .def_prop_ro("entries", &HostSweep::entries)
       .def_prop_ro("seconds_binning", &HostSweep::seconds_binning);
 
+  m.def("cuda_retrace",
+        [](const HostGrid& g, In<float, 3> pos, In<double, 3> nrm, In<double, 3> dirs, Bits bits,
+           std::optional<In1<uint8_t>> moved, int64_t r0, int64_t r1, float tmax, float scale,
+           std::optional<In1<int32_t>> exclude,
+           std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>> mask,
+           std::optional<In1<int64_t>> order) {
+          Receivers in = receivers(pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
+          if (moved && (int64_t)moved->shape(0) != in.count) throw std::invalid_argument("moved: expected one flag per receiver");
+          std::vector<uint64_t> changed;
+          TraceStats s;
+          {
+            nb::gil_scoped_release release;
+            s = cuda_retrace(g, in, moved ? moved->data() : nullptr, !moved, r0, r1, bits.data(), &changed);
+          }
+          return nb::make_tuple(stats_dict(s), changed);
+        },
+        "grid"_a, "positions"_a, "normals"_a, "directions"_a, "bits"_a, "moved"_a, "r0"_a, "r1"_a,
+        "tmax"_a, "scale"_a, "exclude"_a = nb::none(), "mask"_a = nb::none(), "order"_a = nb::none(),
+        "retrace on the CUDA device over a mirror of the host grid; moved=None traces every ray of every "
+        "receiver (a full trace). Returns (stats, changed word indices).");
+
   m.def("cuda_info", []() {
     CudaInfo ci = cuda_info();
     nb::dict d;

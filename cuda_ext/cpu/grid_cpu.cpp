@@ -361,6 +361,27 @@ GridView HostGrid::view() const {
   return g;
 }
 
+GridArrays HostGrid::arrays() const {
+  GridArrays a;
+  a.keys = keys_.data();
+  a.n_slots = keys_.size();
+  a.start = start_.data();
+  a.count = count_.data();
+  a.pool = pool_.data();
+  a.n_pool = pool_.size();
+  a.tri = tri_.data();
+  a.n_tri_floats = tri_.size();
+  a.tri_object = has_objects_ ? tri_object_.data() : nullptr;
+  a.n_objects = has_objects_ ? tri_object_.size() : 0;
+  a.dist = dist_.empty() ? nullptr : dist_.data();
+  a.n_dist = dist_.size();
+  a.dirty_keys = dirty_table_.data();
+  a.n_dirty_slots = dirty_table_.size();
+  a.dirty_dist = dirty_dist_.empty() ? nullptr : dirty_dist_.data();
+  a.n_dirty_dist = dirty_dist_.size();
+  return a;
+}
+
 GridView HostGrid::dirty_view() const {
   GridView g = view();
   for (int a = 0; a < 3; ++a) g.lo[a] = dlo_[a], g.hi[a] = dhi_[a];

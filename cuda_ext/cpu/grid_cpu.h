@@ -16,6 +16,19 @@ struct GridBuildStats {
   uint64_t cells = 0;
 };
 
+// Every array behind view() and dirty_view(), with its length: what a device mirror copies.
+struct GridArrays {
+  const uint64_t* keys; size_t n_slots;  // start and count have n_slots too
+  const uint32_t* start;
+  const uint32_t* count;
+  const uint32_t* pool; size_t n_pool;
+  const float* tri; size_t n_tri_floats;
+  const int32_t* tri_object; size_t n_objects;
+  const uint8_t* dist; size_t n_dist;
+  const uint64_t* dirty_keys; size_t n_dirty_slots;
+  const uint8_t* dirty_dist; size_t n_dirty_dist;
+};
+
 class HostGrid {
  public:
   // vertices: V x 3 float32; faces: F x 3 int32 (validated by the caller); objects: F or nullptr.
@@ -28,6 +41,7 @@ class HostGrid {
   int64_t update(const float* vertices, int64_t n_vertices, int threads);
 
   GridView view() const;
+  GridArrays arrays() const;
 
   // The cells touched by the last update, sorted, as a view whose table holds only them; the box
   // of the view is their bounding box.

@@ -76,21 +76,25 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
   for (int64_t t = 0; t < n_faces; ++t)
     for (int c = 0; c < 3; ++c)
       for (int a = 0; a < 3; ++a) tri_[9 * t + 3 * c + a] = verts_[3 * (size_t)faces_[3 * t + c] + a];
-  origins_.resize(3 * (size_t)n_recv_);
-#pragma omp parallel for num_threads(nt) schedule(static)
-  for (int64_t r = 0; r < n_recv_; ++r) {
-    const V3 o = receiver_origin(in.pos + 3 * r, in.nrm + 3 * r, in.scale);
-    origins_[3 * r] = o.x;
-    origins_[3 * r + 1] = o.y;
-    origins_[3 * r + 2] = o.z;
-  }
-  nrm_.assign(in.nrm, in.nrm + 3 * n_recv_);
-  dirs_.assign(in.dirs, in.dirs + 3 * n_dirs_);
   if (in.order) order_.assign(in.order, in.order + n_recv_);
   else {
     order_.resize(n_recv_);
     for (int64_t r = 0; r < n_recv_; ++r) order_[r] = r;
   }
+  // origins and normals stored in the order the receivers are processed: the queries read them
+  // one after another
+  origins_.resize(3 * (size_t)n_recv_);
+  nrm_.resize(3 * (size_t)n_recv_);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t i = 0; i < n_recv_; ++i) {
+    const int64_t r = order_[i];
+    const V3 o = receiver_origin(in.pos + 3 * r, in.nrm + 3 * r, in.scale);
+    origins_[3 * i] = o.x;
+    origins_[3 * i + 1] = o.y;
+    origins_[3 * i + 2] = o.z;
+    for (int a = 0; a < 3; ++a) nrm_[3 * i + a] = in.nrm[3 * r + a];
+  }
+  dirs_.assign(in.dirs, in.dirs + 3 * n_dirs_);
   // About one mean edge: a ray's cell then holds a few triangles per layer of surface in front
   // of it; the per-node binning grows as the cells shrink.
   cell_ = cell > 0 ? cell : (float)mean_edge(tri_.data(), n_faces);
@@ -243,12 +247,12 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
 
       for (int64_t i = 0; i < n_recv_; ++i) {
         const int64_t r = order_[i];
-        if (!in_front(nrm_.data() + 3 * r, dk)) {
+        if (!in_front(nrm_.data() + 3 * i, dk)) {
           ++st.rays_skipped_hemisphere;
           continue;
         }
         ++st.rays_traced;
-        const float* op = origins_.data() + 3 * r;
+        const float* op = origins_.data() + 3 * i;
         bool occ = false;
         if (any) {
           float X, Y, H;

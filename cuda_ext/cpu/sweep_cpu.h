@@ -32,8 +32,8 @@ class HostSweep {
   std::vector<float> verts_;
   std::vector<int32_t> faces_;
   std::vector<float> tri_;      // F x 9: the corners, as every backend stores them
-  std::vector<float> origins_;  // R x 3: the offset ray origins
-  std::vector<double> nrm_;
+  std::vector<float> origins_;  // R x 3: the offset ray origins, in processing order (order_)
+  std::vector<double> nrm_;     // R x 3, in processing order
   std::vector<double> dirs_;
   std::vector<int64_t> order_;
   std::vector<int32_t> depth_faces_;  // 6 x F x 4: (a, b, c, triangle) far side first, per class

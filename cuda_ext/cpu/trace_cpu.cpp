@@ -137,19 +137,8 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
   const int W = words_per_vertex(in.n_dirs);
   const RayTracer tracer{grid.view(), Method::Grid, (uint32_t)grid.n_faces()};
   const GridView dirty = grid.dirty_view();
-  const bool any_dirty = grid.has_dirty();
-  // bounding sphere of the dirty cells' box, in world units
-  double dc[3] = {0, 0, 0}, dr = 0;
-  if (any_dirty) {
-    double half2 = 0;
-    for (int a = 0; a < 3; ++a) {
-      const double lo = (double)dirty.origin[a] + (double)dirty.lo[a] * dirty.cell;
-      const double hi = (double)dirty.origin[a] + (double)(dirty.hi[a] + 1) * dirty.cell;
-      dc[a] = 0.5 * (lo + hi);
-      half2 += 0.25 * (hi - lo) * (hi - lo);
-    }
-    dr = sqrt(half2);
-  }
+  const DirtySphere sphere = dirty_sphere(dirty, grid.has_dirty());
+  const bool any_dirty = sphere.any;
   std::vector<V3> dirf(in.n_dirs);
   for (int k = 0; k < in.n_dirs; ++k)
     dirf[k] = V3{(float)in.dirs[3 * k], (float)in.dirs[3 * k + 1], (float)in.dirs[3 * k + 2]};
@@ -181,14 +170,7 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
       const double* n = in.nrm + 3 * r;
       const V3 o = receiver_origin(in.pos + 3 * r, n, in.scale);
       if (!full) {
-        // the dirty cells' bounding sphere lies wholly behind the tangent plane, or beyond
-        // max_distance: no ray of this receiver reaches it (margins far above rounding)
-        const double vx = dc[0] - o.x, vy = dc[1] - o.y, vz = dc[2] - o.z;
-        const double rr = dr * 1.001 + 1e-30;
-        const double nl = std::sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
-        const bool behind = vx * n[0] + vy * n[1] + vz * n[2] < -rr * nl;
-        const bool beyond = std::isfinite(in.tmax) && std::sqrt(vx * vx + vy * vy + vz * vz) - rr > 1.001 * in.tmax;
-        if (behind || beyond) {
+        if (dirty_out_of_reach(sphere, o, n, in.tmax)) {
           skip_receiver();
           continue;
         }
@@ -198,7 +180,7 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
       // a few rays each, through the cells that changed
       if (full) near.build(tracer.g, o, n, ex);
       const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
-      const ConeFilter cone = make_cone_filter(o, dc, dr);
+      const ConeFilter cone = make_cone_filter(o, sphere.c, sphere.r);
       for (int w = 0; w < W; ++w) {
         const uint32_t old = bits[(size_t)r * W + w];
         uint32_t word = full ? 0u : old;

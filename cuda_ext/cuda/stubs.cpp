@@ -17,4 +17,9 @@ CudaBakeStats cuda_bake(const CudaBakeInput&, uint32_t*, const std::function<voi
   throw std::runtime_error("CUDA backend cannot run: " + cuda_info().reason);
 }
 
+TraceStats cuda_retrace(const HostGrid&, const Receivers&, const uint8_t*, bool, int64_t, int64_t, uint32_t*,
+                        std::vector<uint64_t>*) {
+  throw std::runtime_error("CUDA backend cannot run: " + cuda_info().reason);
+}
+
 }  // namespace sdprt

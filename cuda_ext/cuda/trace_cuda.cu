@@ -14,42 +14,11 @@
 
 #include "../cpu/grid_cpu.h"  // auto_cell_size: the same cell size as the CPU grid
 #include "cuda_api.h"
+#include "device.cuh"
 
 namespace sdprt {
 
 namespace {
-
-void check(cudaError_t e, const char* what) {
-  if (e != cudaSuccess) {
-    cudaGetLastError();
-    throw std::runtime_error(std::string("CUDA error in ") + what + ": " + cudaGetErrorString(e));
-  }
-}
-
-template <class T>
-struct DeviceBuffer {
-  T* p = nullptr;
-  size_t n = 0;
-  DeviceBuffer() = default;
-  explicit DeviceBuffer(size_t count) { alloc(count); }
-  void alloc(size_t count) {
-    release();
-    n = count;
-    if (count) check(cudaMalloc(&p, count * sizeof(T)), "cudaMalloc");
-  }
-  void release() {
-    if (p) cudaFree(p);
-    p = nullptr;
-    n = 0;
-  }
-  ~DeviceBuffer() { release(); }
-  DeviceBuffer(const DeviceBuffer&) = delete;
-  DeviceBuffer& operator=(const DeviceBuffer&) = delete;
-  void upload(const T* h, size_t count) {
-    alloc(count);
-    if (count) check(cudaMemcpy(p, h, count * sizeof(T), cudaMemcpyHostToDevice), "upload");
-  }
-};
 
 __global__ void selftest_kernel(int* out) {
   const RayPre r = make_ray(V3{0.2f, 0.2f, -1.f}, V3{0.f, 0.f, 1.f}, INFINITY);

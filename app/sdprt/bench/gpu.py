@@ -72,6 +72,7 @@ def main(argv=None) -> int:
     ap.add_argument("--shared", type=Path, required=True)
     ap.add_argument("--json", type=Path)
     ap.add_argument("--no-cpu", action="store_true")
+    ap.add_argument("--no-incremental", action="store_true", help="skip the incremental-update rows")
     a = ap.parse_args(argv)
     from ..backend_info import status
 
@@ -82,8 +83,18 @@ def main(argv=None) -> int:
     rows = run(a.shared, cpu_check=not a.no_cpu)
     if rows:
         print(f"\nGPU: {rows[0]['device']}\n" + table(rows))
+    inc = []
+    if not a.no_incremental:
+        # issue 7 on the device: one incremental step against a full rebake, cpu and cuda side by side
+        from ..mesh import load_mesh
+        from . import incremental
+
+        bunny = load_mesh(a.shared / "reference" / "stanford-bunny.ply")
+        for backend in ("cpu", "cuda"):
+            inc += incremental.run(bunny, fractions=(0.01, 0.05, 0.2), backend=backend)
+        print("\nIncremental update (stanford-bunny, t = 21)\n" + incremental.table(inc))
     if a.json:
-        a.json.write_text(json.dumps(rows, indent=1))
+        a.json.write_text(json.dumps({"bake": rows, "incremental": inc}, indent=1))
     return 0
 
 

@@ -56,22 +56,22 @@ def patch(mesh, fraction: float, seed: int = 0) -> np.ndarray:
     return np.unique(mesh.faces[faces].ravel())
 
 
-def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print) -> list[dict]:
+def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend: str = "cpu") -> list[dict]:
     x, w = designs.load(t)
     amount = 0.01 * float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
     rows = []
     for f in fractions:
         verts = patch(mesh, f) if f < 1.0 else np.arange(mesh.n_vertices)
         obj = _Bulge(mesh, verts, amount)
-        inc = DynamicScene(_Scene(obj), x, w)
+        inc = DynamicScene(_Scene(obj), x, w, backend=backend)
         inc.bake_full(0.0)
         step = inc.step(1.0)
-        full = DynamicScene(_Scene(obj), x, w)
+        full = DynamicScene(_Scene(obj), x, w, backend=backend)
         t0 = time.perf_counter()
         rf = full.bake_full(1.0)
         full_s = time.perf_counter() - t0
         moved_tris = int(step.counters["triangles_moved"])
-        row = {"mesh": mesh.name, "fraction": f, "faces": mesh.n_faces, "triangles_moved": moved_tris,
+        row = {"mesh": mesh.name, "backend": backend, "fraction": f, "faces": mesh.n_faces, "triangles_moved": moved_tris,
                "moved_fraction": moved_tris / mesh.n_faces, "step_ms": 1e3 * step.seconds,
                "full_ms": 1e3 * full_s, "step_rays": step.rays_traced, "full_rays": rf.rays_traced,
                "rays_skipped_clean": int(step.counters["rays_skipped_clean"]),
@@ -79,17 +79,17 @@ def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print) -> list[
                "cost_ratio_ms": step.seconds / full_s, "cost_ratio_rays": step.rays_traced / max(1, rf.rays_traced),
                "bits_equal": bool(np.array_equal(inc.bits(), full.bits()))}
         rows.append(row)
-        log(f"  {mesh.name} moved {row['moved_fraction']:.1%}: step {row['step_ms']:.0f} ms / {row['step_rays']} rays, "
+        log(f"  {mesh.name} ({backend}) moved {row['moved_fraction']:.1%}: step {row['step_ms']:.0f} ms / {row['step_rays']} rays, "
             f"full {row['full_ms']:.0f} ms / {row['full_rays']} rays ({row['cost_ratio_ms']:.1%} of the time), "
             f"bits equal: {row['bits_equal']}")
     return rows
 
 
 def table(rows) -> str:
-    out = ["| mesh | moved triangles | step ms | full ms | step / full (time) | step rays | full rays | "
-           "step / full (rays) | = full |", "|---|---|---|---|---|---|---|---|---|"]
+    out = ["| mesh | backend | moved triangles | step ms | full ms | step / full (time) | step rays | full rays | "
+           "step / full (rays) | = full |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        out.append(f"| {r['mesh']} | {r['triangles_moved']} ({r['moved_fraction']:.1%}) | {r['step_ms']:.0f} | "
+        out.append(f"| {r['mesh']} | {r.get('backend', 'cpu')} | {r['triangles_moved']} ({r['moved_fraction']:.1%}) | {r['step_ms']:.0f} | "
                    f"{r['full_ms']:.0f} | {r['cost_ratio_ms']:.1%} | {r['step_rays']} | {r['full_rays']} | "
                    f"{r['cost_ratio_rays']:.1%} | {r['bits_equal']} |")
     return "\n".join(out)

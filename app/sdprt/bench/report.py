@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import backend_info
 from . import accuracy, incremental, methods, scaling, skip
 from .common import Meshes, find_shared, loglog_slope
 
@@ -121,6 +122,8 @@ def main(args) -> int:
         m = meshes.get(name)
         if m is not None:
             res["incremental"] += incremental.run(m, log=log)
+            if backend_info.status("cuda")["available"]:
+                res["incremental"] += incremental.run(m, log=log, backend="cuda")
 
     res["missing"] = meshes.missing
     res["seconds_total"] = time.perf_counter() - t_start
@@ -407,12 +410,13 @@ def incremental_section(res) -> list[str]:
     L = ["## Incremental update against a full rebake", "",
          "A compact patch of the mesh (the given fraction of its triangles) bulges out along its normals by 1% "
          "of the bounding-box diagonal; one incremental step from the rest state against a full bake of the "
-         "moved state, cpu backend (CUDA has no incremental path yet). '= full' checks the bits.", "",
+         "moved state, on the cpu backend, and on cuda where a device is present (the host's grid update, "
+         "the retrace on the device). '= full' checks the bits.", "",
          incremental.table(rows), ""]
     at5 = [r for r in rows if abs(r["fraction"] - 0.05) < 1e-9]
     for r in at5:
         verdict = "meets" if r["cost_ratio_ms"] <= 0.05 else "misses"
-        L.append(f"Moving {r['moved_fraction']:.1%} of {r['mesh']} costs {r['cost_ratio_ms']:.1%} of a rebake's time "
+        L.append(f"Moving {r['moved_fraction']:.1%} of {r['mesh']} ({r.get('backend', 'cpu')}) costs {r['cost_ratio_ms']:.1%} of a rebake's time "
                  f"and {r['cost_ratio_rays']:.1%} of its rays: this {verdict} the goal of 5%.")
     L.append("")
     return L

@@ -135,6 +135,39 @@ SDPRT_HD bool crosses_cells(const GridView& d, V3 org, V3 dir, float tmax) {
   }
 }
 
+// The sphere around the dirty cells' box, in world units: what a receiver's rays must reach to
+// have changed. Shared by the host's and the device's incremental trace.
+struct DirtySphere {
+  double c[3];
+  double r;
+  bool any;
+};
+
+SDPRT_HD DirtySphere dirty_sphere(const GridView& dirty, bool any) {
+  DirtySphere s{{0, 0, 0}, 0, any};
+  if (!any) return s;
+  double half2 = 0;
+  for (int a = 0; a < 3; ++a) {
+    const double lo = (double)dirty.origin[a] + (double)dirty.lo[a] * dirty.cell;
+    const double hi = (double)dirty.origin[a] + (double)(dirty.hi[a] + 1) * dirty.cell;
+    s.c[a] = 0.5 * (lo + hi);
+    half2 += 0.25 * (hi - lo) * (hi - lo);
+  }
+  s.r = sqrt(half2);
+  return s;
+}
+
+// A receiver that did not move keeps all its bits when the dirty sphere lies wholly behind its
+// tangent plane, or beyond max_distance (margins far above rounding).
+SDPRT_HD bool dirty_out_of_reach(const DirtySphere& s, V3 o, const double* n, float tmax) {
+  const double vx = s.c[0] - o.x, vy = s.c[1] - o.y, vz = s.c[2] - o.z;
+  const double rr = s.r * 1.001 + 1e-30;
+  const double nl = sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+  const bool behind = vx * n[0] + vy * n[1] + vz * n[2] < -rr * nl;
+  const bool beyond = tmax < INFINITY && sqrt(vx * vx + vy * vy + vz * vz) - rr > 1.001 * (double)tmax;
+  return behind || beyond;
+}
+
 // A cheap conservative filter before crosses_cells: the cone of directions from `org` that can
 // reach a sphere (centre c, radius r) holding the dirty cells. Receivers inside it keep every ray.
 struct ConeFilter {
