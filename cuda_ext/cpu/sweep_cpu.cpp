@@ -38,6 +38,8 @@ constexpr int64_t kMaxCellsAxis = 4095;  // kSub * cells fits 16 bits
 // What one thread reuses from node to node.
 struct Scratch {
   std::vector<float> P;        // per vertex: X, Y, H (and a float of padding)
+  std::vector<Entry> rec;      // per triangle, far side first: its entry
+  std::vector<int32_t> rect;   // and its cells, x0, y0, x1, y1
   std::vector<float> hmin;     // per triangle (only with max_distance)
   std::vector<uint32_t> start;
   std::vector<Entry> entries;
@@ -141,6 +143,8 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
   {
     Scratch s;
     s.P.assign(4 * (size_t)nv, 0.f);
+    s.rec.resize(nf);
+    s.rect.resize(4 * (size_t)nf);
     if (bounded) s.hmin.resize(nf);
     TraceStats st;
     int64_t my_entries = 0;
@@ -218,14 +222,14 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
           rc[3] = (int32_t)min_<int64_t>(ny - 1, (int64_t)v1);
           return e;
         };
-        // counts in the faces' own (Z-)order: the counts do not depend on it, and it reads P in
-        // neighbourhoods
+        // pass 1, far side first: each triangle's entry and cells, kept for the scatter, and the
+        // counts of its cells
         uint32_t* cnt = s.start.data() + 1;
-        for (int64_t t = 0; t < nf; ++t) {
-          int32_t rc[4];
-          const int32_t fc[4] = {faces_[3 * t], faces_[3 * t + 1], faces_[3 * t + 2], (int32_t)t};
-          entry_of(fc, rc);
-          if (bounded) s.hmin[t] = min_(min_(P[4 * (size_t)fc[0] + 2], P[4 * (size_t)fc[1] + 2]), P[4 * (size_t)fc[2] + 2]);
+        for (int64_t i = 0; i < nf; ++i) {
+          const int32_t* fc = df + 4 * i;
+          int32_t* rc = s.rect.data() + 4 * i;
+          s.rec[i] = entry_of(fc, rc);
+          if (bounded) s.hmin[fc[3]] = min_(min_(P[4 * (size_t)fc[0] + 2], P[4 * (size_t)fc[1] + 2]), P[4 * (size_t)fc[2] + 2]);
           for (int32_t y = rc[1]; y <= rc[3]; ++y)
             for (int32_t x = rc[0]; x <= rc[2]; ++x) ++cnt[(size_t)y * nx + x];
         }
@@ -237,8 +241,8 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         uint32_t* head = s.start.data();
         Entry* out = s.entries.data();
         for (int64_t i = 0; i < nf; ++i) {
-          int32_t rc[4];
-          const Entry e = entry_of(df + 4 * i, rc);
+          const int32_t* rc = s.rect.data() + 4 * i;
+          const Entry e = s.rec[i];
           for (int32_t y = rc[1]; y <= rc[3]; ++y)
             for (int32_t x = rc[0]; x <= rc[2]; ++x) out[head[(size_t)y * nx + x]++] = e;
         }
@@ -264,16 +268,28 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
             const uint32_t e0 = cell ? s.start[cell - 1] : 0u, e1 = s.start[cell];
             ++st.cells_visited;
             const RayPre ray = sweep_ray(f, V3{op[0], op[1], op[2]});
-            for (uint32_t e = e0; e < e1; ++e) {
-              const Entry& en = s.entries[e];
-              if (!(en.hmax > H)) break;
-              // the padded box: the same bound as the binning, at the origin instead of its cell
-              if (qx < en.x0 || qx > en.x1 || qy < en.y0 || qy > en.y1) continue;
-              if (bounded && !sweep_depth_may_hit(f, s.hmin[en.tri], en.hmax, H)) continue;
-              ++st.tri_tests;
-              if (hit_any(ray, tri_.data() + 9 * (size_t)en.tri)) {
-                occ = true;
-                break;
+            // The triangles that reach in front of the origin (a prefix of the far-side-first list)
+            // whose box holds it, gathered without branching on the box, then the ray tests.
+            uint32_t cand[64];
+            uint32_t e = e0;
+            while (!occ && e < e1) {
+              int nc = 0;
+              for (; e < e1 && nc < 64; ++e) {
+                const Entry& en = s.entries[e];
+                if (!(en.hmax > H)) {
+                  e = e1;
+                  break;
+                }
+                cand[nc] = en.tri;
+                nc += (qx >= en.x0) & (qx <= en.x1) & (qy >= en.y0) & (qy <= en.y1) &
+                      (!bounded || sweep_depth_may_hit(f, s.hmin[en.tri], en.hmax, H));
+              }
+              for (int j = 0; j < nc; ++j) {
+                ++st.tri_tests;
+                if (hit_any(ray, tri_.data() + 9 * (size_t)cand[j])) {
+                  occ = true;
+                  break;
+                }
               }
             }
           }
