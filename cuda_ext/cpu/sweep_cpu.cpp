@@ -38,6 +38,7 @@ constexpr int64_t kMaxCellsAxis = 4095;  // kSub * cells fits 16 bits
 // What one thread reuses from node to node.
 struct Scratch {
   std::vector<float> P;        // per vertex: X, Y, H (and a float of padding)
+  std::vector<int64_t> front;  // receivers in front of the node
   std::vector<Entry> rec;      // per triangle, far side first: its entry
   std::vector<int32_t> rect;   // and its cells, x0, y0, x1, y1
   std::vector<float> hmin;     // per triangle (only with max_distance)
@@ -144,6 +145,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
     Scratch s;
     s.P.assign(4 * (size_t)nv, 0.f);
     s.rec.resize(nf);
+    s.front.resize(n_recv_ + 1);
     s.rect.resize(4 * (size_t)nf);
     if (bounded) s.hmin.resize(nf);
     TraceStats st;
@@ -230,12 +232,23 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
           int32_t* rc = s.rect.data() + 4 * i;
           s.rec[i] = entry_of(fc, rc);
           if (bounded) s.hmin[fc[3]] = min_(min_(P[4 * (size_t)fc[0] + 2], P[4 * (size_t)fc[1] + 2]), P[4 * (size_t)fc[2] + 2]);
-          for (int32_t y = rc[1]; y <= rc[3]; ++y)
-            for (int32_t x = rc[0]; x <= rc[2]; ++x) ++cnt[(size_t)y * nx + x];
+          if (rc[2] - rc[0] <= 1 && rc[3] - rc[1] <= 1) {
+            // most triangles cover at most 2 x 2 cells: counted without branching on how many
+            const uint32_t ox = rc[2] > rc[0], oy = rc[3] > rc[1];
+            const size_t c00 = (size_t)rc[1] * nx + rc[0];
+            const size_t c10 = c00 + ox, c01 = c00 + oy * nx, c11 = c01 + ox;
+            cnt[c00] += 1;
+            cnt[c10] += ox;
+            cnt[c01] += oy;
+            cnt[c11] += ox & oy;
+          } else {
+            for (int32_t y = rc[1]; y <= rc[3]; ++y)
+              for (int32_t x = rc[0]; x <= rc[2]; ++x) ++cnt[(size_t)y * nx + x];
+          }
         }
         for (int64_t i = 0; i < ncell; ++i) s.start[i + 1] += s.start[i];
         const size_t n_entries = s.start[ncell];
-        if (s.entries.size() < n_entries) s.entries.resize(n_entries);
+        if (s.entries.size() < n_entries + 1) s.entries.resize(n_entries + 1);  // + a slot for writes not kept
         my_entries += (int64_t)n_entries;
         // `start` is left holding each cell's end, and the cell before's end is its start
         uint32_t* head = s.start.data();
@@ -243,19 +256,41 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         for (int64_t i = 0; i < nf; ++i) {
           const int32_t* rc = s.rect.data() + 4 * i;
           const Entry e = s.rec[i];
-          for (int32_t y = rc[1]; y <= rc[3]; ++y)
-            for (int32_t x = rc[0]; x <= rc[2]; ++x) out[head[(size_t)y * nx + x]++] = e;
+          if (rc[2] - rc[0] <= 1 && rc[3] - rc[1] <= 1) {
+            // the same 2 x 2 cells; a cell the triangle does not cover gets the write in the
+            // spare slot past the end, and its head does not move
+            const uint32_t ox = rc[2] > rc[0], oy = rc[3] > rc[1];
+            const size_t c00 = (size_t)rc[1] * nx + rc[0];
+            const size_t c10 = c00 + ox, c01 = c00 + oy * nx, c11 = c01 + ox;
+            // (the slot by arithmetic, not a branch: whether a triangle spans two cells is a coin
+            // toss the branch predictor loses)
+            const size_t spare = n_entries, oxy = ox & oy;
+            out[head[c00]++] = e;
+            out[spare + ox * (head[c10] - spare)] = e;
+            head[c10] += ox;
+            out[spare + oy * (head[c01] - spare)] = e;
+            head[c01] += oy;
+            out[spare + oxy * (head[c11] - spare)] = e;
+            head[c11] += oxy;
+          } else {
+            for (int32_t y = rc[1]; y <= rc[3]; ++y)
+              for (int32_t x = rc[0]; x <= rc[2]; ++x) out[head[(size_t)y * nx + x]++] = e;
+          }
         }
       }
       my_bin += omp_get_wtime() - tb;
 
+      // the receivers this node is in front of, listed without branching on each
+      int64_t n_front = 0;
       for (int64_t i = 0; i < n_recv_; ++i) {
+        s.front[n_front] = i;
+        n_front += in_front(nrm_.data() + 3 * i, dk);
+      }
+      st.rays_skipped_hemisphere += (uint64_t)(n_recv_ - n_front);
+      st.rays_traced += (uint64_t)n_front;
+      for (int64_t q = 0; q < n_front; ++q) {
+        const int64_t i = s.front[q];
         const int64_t r = order_[i];
-        if (!in_front(nrm_.data() + 3 * i, dk)) {
-          ++st.rays_skipped_hemisphere;
-          continue;
-        }
-        ++st.rays_traced;
         const float* op = origins_.data() + 3 * i;
         bool occ = false;
         if (any) {
