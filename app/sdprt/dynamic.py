@@ -132,6 +132,19 @@ class DynamicScene:
         return self._core.trace(g, pos, nrm, dirs, bits, 0, len(pos), tmax, scale, exclude, mask, "grid",
                                 self.threads, order)
 
+    def _self_trace(self, i, g, lp, ln, bits) -> dict:
+        """An object's self-visibility from scratch. On the host the sweep computes it (the same
+        bits as the grid, sooner: cuda_ext/include/sdprt/sweep.h); the grid g is kept for the
+        incremental steps that follow."""
+        if self.backend == "cuda":
+            return self._trace(g, lp, ln, self.points, bits, self._tmax_local(i), offset_scale(lp), None, None,
+                               self.orders[i])
+        sw = self._core.Sweep(lp, self.local_faces[i], lp, ln, self.points, self._tmax_local(i), offset_scale(lp),
+                              0.0, self.orders[i], self.threads)
+        s = sw.run(0, len(self.points), self.threads)
+        sw.bits(bits, self.threads)
+        return s
+
     def _retrace(self, g, pos, nrm, dirs, bits, moved, tmax, scale, exclude, mask, order):
         m = np.ascontiguousarray(moved, dtype=np.uint8)
         if self.backend == "cuda":
@@ -178,8 +191,7 @@ class DynamicScene:
             g = core.Grid(lp, self.local_faces[i], None, 0.0, self.threads)
             self.local_grids.append(g)
             S = np.zeros((o.n_vertices, self.W), np.uint32)
-            s = self._trace(g, lp, ln, self.points, S, self._tmax_local(i), offset_scale(lp), None, None,
-                            self.orders[i])
+            s = self._self_trace(i, g, lp, ln, S)
             _add(counters, s, "self", per[i])
             C = np.full((o.n_vertices, self.W), 0xFFFFFFFF, np.uint32)
             self.states.append(ObjectState(lp, ln, wp, wn, R, S, C))
@@ -223,8 +235,7 @@ class DynamicScene:
                 g = core.Grid(lp, self.local_faces[i], None, 0.0, self.threads)
                 self.local_grids[i] = g
                 st.self_bits = np.zeros_like(old_bits)
-                s = self._trace(g, lp, ln, self.points, st.self_bits, self._tmax_local(i), offset_scale(lp),
-                                None, None, self.orders[i])
+                s = self._self_trace(i, g, lp, ln, st.self_bits)
                 counters["full_rebakes"] += 1
                 counters["triangles_moved"] += o.n_faces
                 words = np.flatnonzero((st.self_bits != old_bits).ravel())
