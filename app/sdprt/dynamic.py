@@ -340,8 +340,8 @@ def bake_scene_cli(args) -> int:
 
     t_start = time.perf_counter()
     scene = load_scene(args.input)
-    if args.backend not in ("cpu", "cuda", "auto"):
-        raise ValueError(f"scene bakes run on the cpu or cuda backend; --backend {args.backend} is for mesh files")
+    if args.backend not in ("cpu", "sweep", "cuda", "auto"):
+        raise ValueError(f"scene bakes run on the host (cpu, sweep) or on cuda; --backend {args.backend} is for mesh files")
     if args.points is not None:
         from . import designs
 
@@ -353,7 +353,8 @@ def bake_scene_cli(args) -> int:
     frame = 0 if args.frame is None else int(args.frame)
     md = None if math.isinf(args.max_distance) else args.max_distance
     dyn, first, steps = run_to_frame(scene, frame, args.incremental, points, weights, md, args.threads,
-                                     progress=False if args.no_progress else None, backend=args.backend)
+                                     progress=False if args.no_progress else None,
+                                     backend="cpu" if args.backend == "sweep" else args.backend)
     bits = dyn.bits()
     ao = dyn.ao()
     aon = dyn.ao(normalized=True)

@@ -52,7 +52,7 @@ def add_parser(sub):
     p.add_argument("--orbit-speed", type=float, default=30.0, metavar="DEG_PER_S",
                    help="turntable speed for --camera orbit (default 30)")
     p.add_argument("--t", type=int, default=21, help="spherical design strength t (default 21, N = 243)")
-    p.add_argument("--backend", default="cpu", help="visibility backend: cpu, brute, cuda, gl-depth, auto")
+    p.add_argument("--backend", default="sweep", help="visibility backend: sweep (default), cpu, brute, cuda, gl-depth, auto")
     p.add_argument("--max-distance", type=float, default=math.inf, help="AO ray length (default unbounded)")
     p.add_argument("--exposure", type=float, default=0.85, help="exposure multiplier (default 0.85)")
     p.add_argument("--crf", type=int, default=18, help="H.264 quality, 0 (lossless) to 51 (default 18)")

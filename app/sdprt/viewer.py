@@ -44,7 +44,7 @@ def add_parser(sub):
     p.add_argument("--mode", default="diffuse", help="shading mode: ao, diffuse, glossy, visibility, normals, ao-only")
     p.add_argument("--env", default=None, help="sky, sky:ELEV,AZ, constant, constant:R,G,B or an .hdr/.exr map")
     p.add_argument("--t", type=int, default=21, help="spherical design strength t (default 21)")
-    p.add_argument("--backend", default="cpu", help="visibility backend (default cpu)")
+    p.add_argument("--backend", default="sweep", help="visibility backend (default sweep)")
     p.add_argument("--max-distance", type=float, default=math.inf, help="AO ray length (default unbounded)")
     p.add_argument("--size", default="1280x720", help="window size WxH in screen coordinates")
     p.add_argument("--rotation-speed", type=float, default=20.0, help="light rotation speed, degrees per second")
@@ -107,7 +107,7 @@ def _open_window(size, title):
     return win
 
 
-BACKEND_CHOICES = ("cpu", "brute", "cuda", "gl-depth", "auto")
+BACKEND_CHOICES = ("sweep", "cpu", "brute", "cuda", "gl-depth", "auto")
 
 
 class Viewer:
@@ -118,7 +118,7 @@ class Viewer:
             self._backend_status = {n: (n == "auto" or status(n)["available"]) for n in BACKEND_CHOICES}
         return self._backend_status[name]
 
-    def __init__(self, spec=None, size=(1280, 720), mode="diffuse", env=None, t=21, backend="cpu",
+    def __init__(self, spec=None, size=(1280, 720), mode="diffuse", env=None, t=21, backend="sweep",
                  max_distance=math.inf, rotation_speed=20.0, use_cache=True, record_dir=".", record_fps=30.0,
                  speed=1.0, playing=True):
         import glfw

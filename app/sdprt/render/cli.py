@@ -26,7 +26,7 @@ def add_parser(sub):
                    help="rotate the environment about +Y by DEG degrees")
     p.add_argument("--light-tilt", type=float, default=0.0, metavar="DEG", help="tilt the environment about +X")
     p.add_argument("--t", type=int, default=21, help="spherical design strength t (default 21, N = 243)")
-    p.add_argument("--backend", default="cpu", help="visibility backend: cpu, brute, cuda, gl-depth, auto")
+    p.add_argument("--backend", default="sweep", help="visibility backend: sweep (default), cpu, brute, cuda, gl-depth, auto")
     p.add_argument("--max-distance", type=float, default=math.inf, help="AO ray length (default unbounded)")
     p.add_argument("--exposure", type=float, default=0.85, help="exposure multiplier (default 0.85)")
     p.add_argument("--node", type=int, default=0, help="node shown by --mode visibility")

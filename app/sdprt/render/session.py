@@ -57,7 +57,7 @@ def env_from_scene(e) -> lighting.Environment:
 class RenderSession:
     """Loaded input plus a Renderer. Make one with `headless(...)` or `on_context(ctx, ...)`."""
 
-    def __init__(self, ctx, spec: str | None = None, t: int = 21, backend: str = "cpu",
+    def __init__(self, ctx, spec: str | None = None, t: int = 21, backend: str = "sweep",
                  max_distance: float = math.inf, env: str | None = None, plane: bool = True, use_cache: bool = True):
         from .renderer import Renderer
 
