@@ -35,10 +35,20 @@ struct Entry {
 constexpr float kSub = 16.f;
 constexpr int64_t kMaxCellsAxis = 4095;  // kSub * cells fits 16 bits
 
+// A ray of the node: its receiver (processing order), depth key, cell and place in the cell.
+struct Query {
+  int64_t i;
+  float H;
+  uint32_t cell;
+  uint16_t qx, qy;
+};
+
 // What one thread reuses from node to node.
 struct Scratch {
   std::vector<float> P;        // per vertex: X, Y, H (and a float of padding)
   std::vector<int64_t> front;  // receivers in front of the node
+  std::vector<Query> queries, sorted;  // their rays, and the same in the order of their cells
+  std::vector<uint32_t> qstart;
   std::vector<Entry> rec;      // per triangle, far side first: its entry
   std::vector<int32_t> rect;   // and its cells, x0, y0, x1, y1
   std::vector<float> hmin;     // per triangle (only with max_distance)
@@ -146,6 +156,8 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
     s.P.assign(4 * (size_t)nv, 0.f);
     s.rec.resize(nf);
     s.front.resize(n_recv_ + 1);
+    s.queries.resize(n_recv_ + 1);
+    s.sorted.resize(n_recv_ + 1);
     s.rect.resize(4 * (size_t)nf);
     if (bounded) s.hmin.resize(nf);
     TraceStats st;
@@ -288,44 +300,76 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       }
       st.rays_skipped_hemisphere += (uint64_t)(n_recv_ - n_front);
       st.rays_traced += (uint64_t)n_front;
+      if (!any) {  // no triangles: every ray in front is open
+        for (int64_t q = 0; q < n_front; ++q) {
+          const int64_t r = order_[s.front[q]];
+          row[r >> 5] |= 1u << (r & 31);
+        }
+        continue;
+      }
+      // The rays in the order of their cells (a counting sort): the cells' lists are then read
+      // one after another, as the memory streams them, and neighbouring rays share triangles.
+      // A ray outside the grid meets nothing.
+      s.qstart.assign(ncell + 1, 0u);
       for (int64_t q = 0; q < n_front; ++q) {
         const int64_t i = s.front[q];
+        const float* op = origins_.data() + 3 * i;
+        float X, Y, H;
+        sweep_project(f, op, X, Y, H);
+        const float fx = (X - x0) * inv, fy = (Y - y0) * inv;
+        Query& qr = s.queries[q];
+        qr.i = i;
+        qr.H = H;
+        if (fx >= 0.f && fy >= 0.f && fx < (float)nx && fy < (float)ny) {
+          qr.cell = (uint32_t)((size_t)(int32_t)fy * nx + (size_t)(int32_t)fx);
+          qr.qx = (uint16_t)(fx * kSub);
+          qr.qy = (uint16_t)(fy * kSub);
+          ++s.qstart[qr.cell + 1];
+        } else {
+          qr.cell = UINT32_MAX;
+          const int64_t r = order_[i];
+          row[r >> 5] |= 1u << (r & 31);
+        }
+      }
+      for (int64_t c = 0; c < ncell; ++c) s.qstart[c + 1] += s.qstart[c];
+      const int64_t n_in = s.qstart[ncell];
+      for (int64_t q = 0; q < n_front; ++q) {
+        const Query& qr = s.queries[q];
+        if (qr.cell != UINT32_MAX) s.sorted[s.qstart[qr.cell]++] = qr;
+      }
+      st.cells_visited += (uint64_t)n_in;
+      for (int64_t q = 0; q < n_in; ++q) {
+        const Query& qr = s.sorted[q];
+        const int64_t i = qr.i;
         const int64_t r = order_[i];
         const float* op = origins_.data() + 3 * i;
+        const float H = qr.H;
+        const uint16_t qx = qr.qx, qy = qr.qy;
+        const size_t cell = qr.cell;
+        const uint32_t e0 = cell ? s.start[cell - 1] : 0u, e1 = s.start[cell];
+        const RayPre ray = sweep_ray(f, V3{op[0], op[1], op[2]});
         bool occ = false;
-        if (any) {
-          float X, Y, H;
-          sweep_project(f, op, X, Y, H);
-          const float fx = (X - x0) * inv, fy = (Y - y0) * inv;
-          if (fx >= 0.f && fy >= 0.f && fx < (float)nx && fy < (float)ny) {
-            const size_t cell = (size_t)(int32_t)fy * nx + (size_t)(int32_t)fx;
-            const uint16_t qx = (uint16_t)(fx * kSub), qy = (uint16_t)(fy * kSub);
-            const uint32_t e0 = cell ? s.start[cell - 1] : 0u, e1 = s.start[cell];
-            ++st.cells_visited;
-            const RayPre ray = sweep_ray(f, V3{op[0], op[1], op[2]});
-            // The triangles that reach in front of the origin (a prefix of the far-side-first list)
-            // whose box holds it, gathered without branching on the box, then the ray tests.
-            uint32_t cand[64];
-            uint32_t e = e0;
-            while (!occ && e < e1) {
-              int nc = 0;
-              for (; e < e1 && nc < 64; ++e) {
-                const Entry& en = s.entries[e];
-                if (!(en.hmax > H)) {
-                  e = e1;
-                  break;
-                }
-                cand[nc] = en.tri;
-                nc += (qx >= en.x0) & (qx <= en.x1) & (qy >= en.y0) & (qy <= en.y1) &
-                      (!bounded || sweep_depth_may_hit(f, s.hmin[en.tri], en.hmax, H));
-              }
-              for (int j = 0; j < nc; ++j) {
-                ++st.tri_tests;
-                if (hit_any(ray, tri_.data() + 9 * (size_t)cand[j])) {
-                  occ = true;
-                  break;
-                }
-              }
+        // The triangles that reach in front of the origin (a prefix of the far-side-first list)
+        // whose box holds it, gathered without branching on the box, then the ray tests.
+        uint32_t cand[64];
+        uint32_t e = e0;
+        while (!occ && e < e1) {
+          int nc = 0;
+          for (; e < e1 && nc < 64; ++e) {
+            const Entry& en = s.entries[e];
+            if (!(en.hmax > H)) {
+              e = e1;
+              break;
+            }
+            cand[nc] = en.tri;
+            nc += (qx >= en.x0) & (qx <= en.x1) & (qy >= en.y0) & (qy <= en.y1) &
+                  (!bounded || sweep_depth_may_hit(f, s.hmin[en.tri], en.hmax, H));
+          }
+          for (int j = 0; j < nc; ++j) {
+            ++st.tri_tests;
+            if (hit_any(ray, tri_.data() + 9 * (size_t)cand[j])) {
+              occ = true;
+              break;
             }
           }
         }
