@@ -144,6 +144,18 @@ def tracer_inputs(vertices, cell_size=0.0, max_distance=math.inf) -> tuple[np.nd
     return v32, math.ldexp(float(cell_size), -e2), tmax, e2
 
 
+def _spread_table(bits: int) -> np.ndarray:
+    """v -> v's bits spread to every third place (bit b to bit 3b), for v < 2^bits."""
+    v = np.arange(1 << bits, dtype=np.uint64)
+    out = np.zeros_like(v)
+    for b in range(bits):
+        out |= ((v >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b)
+    return out
+
+
+_SPREAD10 = _spread_table(10)
+
+
 def morton_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
     """Permutation that sorts points along a Z-order curve. Tracing receivers (and storing
     triangles) in this order keeps neighbouring work on neighbouring cells and cache lines; the
@@ -152,11 +164,9 @@ def morton_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
     if len(p) == 0:
         return np.zeros(0, np.int64)
     lo, hi = p.min(0), p.max(0)
-    q = ((p - lo) / np.maximum(hi - lo, 1e-300) * (2 ** bits - 1)).astype(np.uint64)
-    code = np.zeros(len(p), np.uint64)
-    for b in range(bits):
-        for a in range(3):
-            code |= ((q[:, a] >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b + a)
+    q = ((p - lo) / np.maximum(hi - lo, 1e-300) * (2 ** bits - 1)).astype(np.int64)
+    spread = _SPREAD10 if bits == 10 else _spread_table(bits)
+    code = spread[q[:, 0]] | (spread[q[:, 1]] << np.uint64(1)) | (spread[q[:, 2]] << np.uint64(2))
     return np.argsort(code, kind="stable")
 
 
@@ -274,7 +284,7 @@ def trace_sweep(vertices, faces, normals, points, max_distance=math.inf, cell_si
     t1 = time.perf_counter()
     totals: dict = {}
     n = len(x)
-    chunk = max(8, -(-n // 25))  # ~25 calls: a progress bar, and whole nodes for every thread
+    chunk = max(16, -(-n // 8))  # ~8 calls: a progress bar, and many nodes for every thread to share
     with progress_bar("tracing (sweep)", n, enabled=progress is not False) as update:
         for k0 in range(0, n, chunk):
             k1 = min(n, k0 + chunk)

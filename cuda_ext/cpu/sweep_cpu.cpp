@@ -8,6 +8,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <memory>
 #include <stdexcept>
 
 namespace sdprt {
@@ -43,18 +44,6 @@ struct Query {
   uint16_t qx, qy;
 };
 
-// What one thread reuses from node to node.
-struct Scratch {
-  std::vector<float> P;        // per vertex: X, Y, H (and a float of padding)
-  std::vector<int64_t> front;  // receivers in front of the node
-  std::vector<Query> queries, sorted;  // their rays, and the same in the order of their cells
-  std::vector<uint32_t> qstart;
-  std::vector<Entry> rec;      // per triangle, far side first: its entry
-  std::vector<int32_t> rect;   // and its cells, x0, y0, x1, y1
-  std::vector<float> hmin;     // per triangle (only with max_distance)
-  std::vector<uint32_t> start;
-  std::vector<Entry> entries;
-};
 
 double mean_edge(const float* tri, int64_t n_faces) {
   double sum = 0.0;
@@ -75,6 +64,19 @@ double mean_edge(const float* tri, int64_t n_faces) {
 }
 
 }  // namespace
+
+// What one thread reuses from node to node.
+struct SweepScratch {
+  std::vector<float> P;        // per vertex: X, Y, H (and a float of padding)
+  std::vector<int64_t> front;  // receivers in front of the node
+  std::vector<Query> queries, sorted;  // their rays, and the same in the order of their cells
+  std::vector<uint32_t> qstart;
+  std::vector<Entry> rec;      // per triangle, far side first: its entry
+  std::vector<int32_t> rect;   // and its cells, x0, y0, x1, y1
+  std::vector<float> hmin;     // per triangle (only with max_distance)
+  std::vector<uint32_t> start;
+  std::vector<Entry> entries;
+};
 
 HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* faces, int64_t n_faces,
                      const Receivers& in, float cell, int threads) {
@@ -150,16 +152,22 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
   TraceStats total;
   int64_t entries_total = 0;
   double bin_total = 0.0;
-#pragma omp parallel num_threads(thread_count(threads))
+  const int nt = thread_count(threads);
+  while ((int)scratch_.size() < nt) scratch_.push_back(std::make_shared<SweepScratch>());
+#pragma omp parallel num_threads(nt)
   {
-    Scratch s;
-    s.P.assign(4 * (size_t)nv, 0.f);
-    s.rec.resize(nf);
-    s.front.resize(n_recv_ + 1);
-    s.queries.resize(n_recv_ + 1);
-    s.sorted.resize(n_recv_ + 1);
-    s.rect.resize(4 * (size_t)nf);
-    if (bounded) s.hmin.resize(nf);
+    // kept from call to call (a bake calls ~25 times, for its progress bar): allocating and
+    // touching ~10 MB a thread each time cost more than a tenth of a bunny's bake
+    SweepScratch& s = *scratch_[omp_get_thread_num()];
+    if (s.P.size() != 4 * (size_t)nv) {
+      s.P.assign(4 * (size_t)nv, 0.f);
+      s.rec.resize(nf);
+      s.front.resize(n_recv_ + 1);
+      s.queries.resize(n_recv_ + 1);
+      s.sorted.resize(n_recv_ + 1);
+      s.rect.resize(4 * (size_t)nf);
+    }
+    if (bounded && s.hmin.size() != (size_t)nf) s.hmin.resize(nf);
     TraceStats st;
     int64_t my_entries = 0;
     double my_bin = 0.0;

@@ -4,11 +4,14 @@
 #pragma once
 #include <cmath>
 #include <cstdint>
+#include <memory>
 #include <vector>
 
 #include "trace_cpu.h"
 
 namespace sdprt {
+
+struct SweepScratch;  // sweep_cpu.cpp: what one thread reuses from node to node
 
 class HostSweep {
  public:
@@ -43,6 +46,7 @@ class HostSweep {
   float cell_ = 0.f;
   int64_t row_words_ = 0;
   std::vector<uint32_t> rows_;  // N x ceil(R/32)
+  std::vector<std::shared_ptr<SweepScratch>> scratch_;  // one per thread
   int64_t entries_ = 0;
   double seconds_bin_ = 0.0;
 };
