@@ -66,3 +66,30 @@ def assert_same_silhouette(ours, theirs, min_iou=0.97):
     assert abs(xs.min() - rx.min()) <= 1 and abs(xs.max() - rx.max()) <= 1
     assert abs(ys.min() - ry.min()) <= 1 and abs(ys.max() - ry.max()) <= 1
     return v
+
+
+# -- test geometry shared by the exactness tests of the backends ----------------------------------
+
+def soup(rng, n_tri, spread=1.0, size=0.3):
+    """A random triangle soup (no shared vertices) with random unit normals."""
+    c = rng.uniform(-spread, spread, size=(n_tri, 1, 3))
+    v = (c + rng.normal(scale=size, size=(n_tri, 3, 3))).reshape(-1, 3)
+    f = np.arange(3 * n_tri).reshape(-1, 3)
+    n = rng.normal(size=v.shape)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return v, f, n
+
+
+def closed_meshes_moved(rng):
+    """A sphere, a slab and a torus, overlapping, randomly rotated and moved far from the origin:
+    (vertices, faces, area-weighted normals)."""
+    import trimesh
+
+    from sdprt import mesh as M
+
+    parts = [trimesh.creation.icosphere(2, radius=0.5), trimesh.creation.box((1.5, 0.2, 1.5)),
+             trimesh.creation.torus(0.6, 0.15, major_sections=24, minor_sections=12)]
+    offs = [(0, 0.5, 0), (0, -0.1, 0), (0.3, 0.5, 0.1)]
+    m = trimesh.util.concatenate([p.apply_translation(o) for p, o in zip(parts, offs)])
+    v = m.vertices @ random_rotation(rng).T + rng.uniform(-50, 50, size=3)
+    return v, np.asarray(m.faces), M.area_weighted_normals(v, m.faces)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from conftest import random_rotation
+from conftest import closed_meshes_moved, soup
 from sdprt import mesh as M
 from sdprt import visibility as V
 
@@ -20,15 +20,6 @@ def sweep(v, f, n, x, **kw):
 
 def brute(v, f, n, x, **kw):
     return V.trace_cpu(v, f, n, x, method="brute", progress=False, **kw)
-
-
-def soup(rng, n_tri, spread=1.0, size=0.3):
-    c = rng.uniform(-spread, spread, size=(n_tri, 1, 3))
-    v = (c + rng.normal(scale=size, size=(n_tri, 3, 3))).reshape(-1, 3)
-    f = np.arange(3 * n_tri).reshape(-1, 3)
-    n = rng.normal(size=v.shape)
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    return v, f, n
 
 
 def n_set(bits):
@@ -52,16 +43,10 @@ def test_sweep_equals_brute_random_soups(seed, t21):
 
 @pytest.mark.parametrize("seed", range(3))
 def test_sweep_equals_brute_closed_meshes_under_motion(seed, t21):
-    rng = np.random.default_rng(200 + seed)
     x, _ = t21
-    parts = [trimesh.creation.icosphere(2, radius=0.5), trimesh.creation.box((1.5, 0.2, 1.5)),
-             trimesh.creation.torus(0.6, 0.15, major_sections=24, minor_sections=12)]
-    offs = [(0, 0.5, 0), (0, -0.1, 0), (0.3, 0.5, 0.1)]
-    m = trimesh.util.concatenate([p.apply_translation(o) for p, o in zip(parts, offs)])
-    v = m.vertices @ random_rotation(rng).T + rng.uniform(-50, 50, size=3)
-    n = M.area_weighted_normals(v, m.faces)
-    ref, _ = brute(v, m.faces, n, x)
-    b, _ = sweep(v, m.faces, n, x)
+    v, f, n = closed_meshes_moved(np.random.default_rng(200 + seed))
+    ref, _ = brute(v, f, n, x)
+    b, _ = sweep(v, f, n, x)
     assert np.array_equal(b, ref)
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from conftest import random_rotation
+from conftest import closed_meshes_moved, random_rotation, soup
 from sdprt import mesh as M
 from sdprt import visibility as V
 
@@ -17,15 +17,6 @@ def bake_both(v, f, n, x, receivers=None, **kw):
     a, sa = V.trace_cpu(v, f, n, x, method="grid", receivers=receivers, progress=False, **kw)
     b, sb = V.trace_cpu(v, f, n, x, method="brute", receivers=receivers, progress=False, **kw)
     return a, b, sa, sb
-
-
-def soup(rng, n_tri, spread=1.0, size=0.3):
-    c = rng.uniform(-spread, spread, size=(n_tri, 1, 3))
-    v = (c + rng.normal(scale=size, size=(n_tri, 3, 3))).reshape(-1, 3)
-    f = np.arange(3 * n_tri).reshape(-1, 3)
-    n = rng.normal(size=v.shape)
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    return v, f, n
 
 
 # -- the grid only prunes: cpu == brute, bit for bit ---------------------------------------------
@@ -43,18 +34,10 @@ def test_cpu_equals_brute_random_soups(seed, t21):
 
 @pytest.mark.parametrize("seed", range(3))
 def test_cpu_equals_brute_closed_meshes_under_motion(seed, t21):
-    rng = np.random.default_rng(100 + seed)
     x, _ = t21
-    parts = [trimesh.creation.icosphere(2, radius=0.5), trimesh.creation.box((1.5, 0.2, 1.5)),
-             trimesh.creation.torus(0.6, 0.15, major_sections=24, minor_sections=12)]
-    offs = [(0, 0.5, 0), (0, -0.1, 0), (0.3, 0.5, 0.1)]
-    m = trimesh.util.concatenate([p.apply_translation(o) for p, o in zip(parts, offs)])
-    R = random_rotation(rng)
-    t = rng.uniform(-50, 50, size=3)
-    v = m.vertices @ R.T + t
-    n = M.area_weighted_normals(v, m.faces)
+    v, f, n = closed_meshes_moved(np.random.default_rng(100 + seed))
     for threads in (1, 2):
-        a, b, _, _ = bake_both(v, m.faces, n, x, threads=threads)
+        a, b, _, _ = bake_both(v, f, n, x, threads=threads)
         assert np.array_equal(a, b), f"threads {threads}"
 
 

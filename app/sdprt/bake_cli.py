@@ -22,7 +22,8 @@ def add_parser(sub):
     p.add_argument("--backend", default="sweep", choices=["brute", "cpu", "sweep", "cuda", "gl-depth", "auto"],
                    help="sweep (default; exact, the fastest on the CPU), cpu (the hash grid), brute, cuda, gl-depth, auto")
     p.add_argument("--max-distance", type=float, default=math.inf, help="AO ray length (default unbounded)")
-    p.add_argument("--cell-size", type=float, default=0.0, help="grid cell size (default: chosen from the mesh)")
+    p.add_argument("--cell-size", type=float, default=0.0,
+                   help="cell size: cpu, the 3D grid's; sweep, the 2D grid's (default: chosen from the mesh)")
     p.add_argument("--threads", type=int, default=0, help="CPU threads (default: all)")
     p.add_argument("--gl-resolution", type=int, default=None, help="gl-depth: cube face resolution")
     p.add_argument("--frame", type=int, default=None, help="scene: bake the state at this frame")
