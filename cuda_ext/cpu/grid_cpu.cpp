@@ -42,11 +42,8 @@ constexpr double kMaxCellsPerAxis = 1 << 19;  // keys hold 2^21 per axis; keep r
 
 }  // namespace
 
-float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi) {
-  // Cells about 1.25 mean edge lengths wide hold a handful of triangles each on a surface mesh; in
-  // a sweep over 0.6-1.8 edges (spot, stanford-bunny, buddha-100k, with the near field of
-  // trace_cpu.cpp) they were about as fast as any, with the cheapest build. Never more than ~256
-  // cells across the longest side, so an unbounded ray never wades through thousands of them.
+double mean_edge_length(const float* tri, int64_t n_faces) {
+  // a sample of ~20,000 triangles is plenty for a mean
   double edge_sum = 0.0;
   int64_t n_edges = 0;
   const int64_t stride = std::max<int64_t>(1, n_faces / 20000);
@@ -63,9 +60,17 @@ float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi) {
       }
     }
   }
+  return n_edges ? edge_sum / (double)n_edges : 0.0;
+}
+
+float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi) {
+  // Cells about 1.25 mean edge lengths wide hold a handful of triangles each on a surface mesh; in
+  // a sweep over 0.6-1.8 edges (spot, stanford-bunny, buddha-100k, with the near field of
+  // trace_cpu.cpp) they were about as fast as any, with the cheapest build. Never more than ~256
+  // cells across the longest side, so an unbounded ray never wades through thousands of them.
   const double ex = (double)hi.x - lo.x, ey = (double)hi.y - lo.y, ez = (double)hi.z - lo.z;
   const double extent = std::max(ex, std::max(ey, ez));
-  double cell = n_edges ? 1.25 * edge_sum / (double)n_edges : 0.0;
+  double cell = 1.25 * mean_edge_length(tri, n_faces);
   // never more than ~256 cells across the longest side, never fewer than ~4
   if (extent > 0) {
     cell = std::max(cell, extent / 256.0);

@@ -109,5 +109,7 @@ class HostGrid {
 void chessboard_transform(uint8_t* field, const int* dims, const int* r0, const int* r1, int threads);
 
 float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi);
+// Mean edge length of the triangles (F x 9 floats), from a sample.
+double mean_edge_length(const float* tri, int64_t n_faces);
 
 }  // namespace sdprt

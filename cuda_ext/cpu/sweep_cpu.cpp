@@ -44,25 +44,6 @@ struct Query {
   uint16_t qx, qy;
 };
 
-
-double mean_edge(const float* tri, int64_t n_faces) {
-  double sum = 0.0;
-  int64_t n = 0;
-  const int64_t stride = std::max<int64_t>(1, n_faces / 20000);
-  for (int64_t t = 0; t < n_faces; t += stride)
-    for (int e = 0; e < 3; ++e) {
-      const float* a = tri + 9 * t + 3 * e;
-      const float* b = tri + 9 * t + 3 * ((e + 1) % 3);
-      const double dx = (double)a[0] - b[0], dy = (double)a[1] - b[1], dz = (double)a[2] - b[2];
-      const double l = std::sqrt(dx * dx + dy * dy + dz * dz);
-      if (std::isfinite(l) && l > 0) {
-        sum += l;
-        ++n;
-      }
-    }
-  return n ? sum / (double)n : 0.0;
-}
-
 }  // namespace
 
 // What one thread reuses from node to node.
@@ -112,7 +93,7 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
   dirs_.assign(in.dirs, in.dirs + 3 * n_dirs_);
   // About one mean edge: a ray's cell then holds a few triangles per layer of surface in front
   // of it; the per-node binning grows as the cells shrink.
-  cell_ = cell > 0 ? cell : (float)mean_edge(tri_.data(), n_faces);
+  cell_ = cell > 0 ? cell : (float)mean_edge_length(tri_.data(), n_faces);
   if (!(cell_ > 0) || !std::isfinite(cell_)) cell_ = 1.f;
   // the triangles far side first for each class of nodes (kz, sign of d[kz]): H = sign * p[kz]
   depth_faces_.resize(24 * (size_t)n_faces);
