@@ -41,7 +41,18 @@ def test_other_inputs_miss(mesh):
     moved = (v + [0, 1e-6, 0], f, n)
     assert _bake(moved)[1] is False
     assert _bake(mesh, max_distance=0.5)[1] is False
-    assert _bake(mesh, backend="brute")[1] is False
+    v, f, n = mesh
+    p, w = designs.load(5)
+    keys = {b: cache.bake_key(v, f, n, p, w, b, np.inf) for b in ("cpu", "gl-depth", "cuda")}
+    assert len(set(keys.values())) == 3  # approximate bits, and unchecked ones, are never another's
+
+
+def test_exact_host_backends_share_entries(mesh):
+    a, hit = _bake(mesh, backend="cpu")
+    assert hit is False
+    for other in ("sweep", "brute"):
+        b, hit = _bake(mesh, backend=other)
+        assert hit is True and b.backend == other and np.array_equal(a.bits, b.bits)
 
 
 def test_corrupt_file_is_rebuilt(mesh, cache_dir):

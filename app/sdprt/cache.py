@@ -38,7 +38,14 @@ def _feed(h, name: str, a) -> None:
     h.update(a.tobytes())
 
 
+# The host's exact backends compute the same bits (tests/test_sweep.py, test_visibility.py), so a
+# bake by one serves the others; cuda keeps a key of its own until it has been checked on a GPU,
+# and gl-depth approximates.
+_SAME_BITS = {"brute": "exact-host", "cpu": "exact-host", "sweep": "exact-host"}
+
+
 def bake_key(vertices, faces, normals, points, weights, backend: str, max_distance: float) -> str:
+    backend = _SAME_BITS.get(backend, backend)
     h = hashlib.sha256()
     h.update(core_version().encode())
     _feed(h, "vertices", np.asarray(vertices, dtype=np.float64))
