@@ -137,7 +137,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
   while ((int)scratch_.size() < nt) scratch_.push_back(std::make_shared<SweepScratch>());
 #pragma omp parallel num_threads(nt)
   {
-    // kept from call to call (a bake calls ~25 times, for its progress bar): allocating and
+    // kept from call to call (a bake calls ~8 times, for its progress bar): allocating and
     // touching ~10 MB a thread each time cost more than a tenth of a bunny's bake
     SweepScratch& s = *scratch_[omp_get_thread_num()];
     if (s.P.size() != 4 * (size_t)nv) {
