@@ -142,3 +142,10 @@ def test_sweep_core_boundary_refuses_bad_input(t21):
         s.run(0, len(x) + 1)
     with pytest.raises(ValueError, match="bits: expected shape"):
         s.bits(np.zeros((2, 8), np.uint32))
+    # no triangles at all: every ray in front of its receiver is open
+    e = _core.Sweep(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), v, n, x, np.inf, 1.0)
+    st = e.run(0, len(x))
+    out = np.zeros((3, (len(x) + 31) // 32), np.uint32)
+    e.bits(out)
+    assert np.array_equal(V.unpack_bits(out, len(x)), np.tile(x[:, 2] > 0, (3, 1)))
+    assert st["rays_traced"] == 3 * int((x[:, 2] > 0).sum()) and st["triangle_tests"] == 0

@@ -7,8 +7,10 @@
 #include <sdprt/trace.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <memory>
+#include <new>
 #include <stdexcept>
 
 namespace sdprt {
@@ -135,25 +137,35 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
   double bin_total = 0.0;
   const int nt = thread_count(threads);
   while ((int)scratch_.size() < nt) scratch_.push_back(std::make_shared<SweepScratch>());
+  // an exception cannot leave the parallel region: what went wrong is noted, and thrown after it
+  std::atomic<bool> too_many{false}, out_of_memory{false};
 #pragma omp parallel num_threads(nt)
   {
     // kept from call to call (a bake calls ~8 times, for its progress bar): allocating and
     // touching ~10 MB a thread each time cost more than a tenth of a bunny's bake
     SweepScratch& s = *scratch_[omp_get_thread_num()];
-    if (s.P.size() != 4 * (size_t)nv) {
-      s.P.assign(4 * (size_t)nv, 0.f);
-      s.rec.resize(nf);
-      s.front.resize(n_recv_ + 1);
-      s.queries.resize(n_recv_ + 1);
-      s.sorted.resize(n_recv_ + 1);
-      s.rect.resize(4 * (size_t)nf);
+    bool ready = true;
+    try {
+      if (s.P.size() != 4 * (size_t)nv || s.rec.size() != (size_t)nf || s.front.size() != (size_t)n_recv_ + 1) {
+        s.P.assign(4 * (size_t)nv, 0.f);
+        s.rec.resize(nf);
+        s.front.resize(n_recv_ + 1);
+        s.queries.resize(n_recv_ + 1);
+        s.sorted.resize(n_recv_ + 1);
+        s.rect.resize(4 * (size_t)nf);
+      }
+      if (bounded && s.hmin.size() != (size_t)nf) s.hmin.resize(nf);
+    } catch (const std::bad_alloc&) {
+      out_of_memory = true;
+      ready = false;  // this thread sweeps nothing
+      s.front.clear();  // and the next call allocates again
     }
-    if (bounded && s.hmin.size() != (size_t)nf) s.hmin.resize(nf);
     TraceStats st;
     int64_t my_entries = 0;
     double my_bin = 0.0;
 #pragma omp for schedule(dynamic, 1) nowait
-    for (int k = k0; k < k1; ++k) {
+    for (int k = k0; k < k1; ++k) try {
+      if (!ready) continue;
       const double tb = omp_get_wtime();
       const double* dk = dirs_.data() + 3 * k;
       const SweepFrame f = make_sweep_frame(V3{(float)dk[0], (float)dk[1], (float)dk[2]}, tmax_);
@@ -246,6 +258,12 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
             for (int32_t y = rc[1]; y <= rc[3]; ++y)
               for (int32_t x = rc[0]; x <= rc[2]; ++x) ++cnt[(size_t)y * nx + x];
           }
+        }
+        uint64_t total_entries = 0;
+        for (int64_t i = 0; i < ncell; ++i) total_entries += s.start[i + 1];
+        if (total_entries >= UINT32_MAX - 8) {  // the lists are indexed in 32 bits
+          too_many = true;
+          continue;
         }
         for (int64_t i = 0; i < ncell; ++i) s.start[i + 1] += s.start[i];
         const size_t n_entries = s.start[ncell];
@@ -364,6 +382,8 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         }
         if (!occ) row[r >> 5] |= 1u << (r & 31);
       }
+    } catch (const std::bad_alloc&) {
+      out_of_memory = true;
     }
 #pragma omp critical
     {
@@ -372,6 +392,10 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       bin_total += my_bin;
     }
   }
+  if (out_of_memory) throw std::runtime_error("sweep: out of memory for a node's 2D grid");
+  if (too_many)
+    throw std::invalid_argument("sweep: a node's 2D grid would hold 2^32 or more (cell, triangle) entries; "
+                                "use a larger cell_size, or the cpu backend");
   entries_ += entries_total;
   seconds_bin_ += bin_total;
   return total;
