@@ -149,3 +149,4 @@ def test_sweep_core_boundary_refuses_bad_input(t21):
     e.bits(out)
     assert np.array_equal(V.unpack_bits(out, len(x)), np.tile(x[:, 2] > 0, (3, 1)))
     assert st["rays_traced"] == 3 * int((x[:, 2] > 0).sum()) and st["triangle_tests"] == 0
+

@@ -46,6 +46,48 @@ struct Query {
   uint16_t qx, qy;
 };
 
+// A triangle's padded 2D box in cell units (truncating non-negative values is floor, without a
+// libm call) and the cells it covers, for the triangles df[4i..4i+3] = (a, b, c, id), i < n, whose
+// corners' projections P (X, Y in cell units, H) are given.
+struct BoxJob {
+  const float* P;
+  const int32_t* df;
+  int64_t n;
+  float padc;
+  int32_t nx, ny;
+  Entry* rec;
+  int32_t* rect;
+};
+
+inline void box_one(const BoxJob& b, int64_t i) {
+  const int32_t* fc = b.df + 4 * i;
+  const float* A = b.P + 4 * (size_t)fc[0];
+  const float* B = b.P + 4 * (size_t)fc[1];
+  const float* C = b.P + 4 * (size_t)fc[2];
+  const float u0 = max_(0.f, min_(min_(A[0], B[0]), C[0]) - b.padc);
+  const float u1 = max_(0.f, max_(max_(A[0], B[0]), C[0]) + b.padc);
+  const float v0 = max_(0.f, min_(min_(A[1], B[1]), C[1]) - b.padc);
+  const float v1 = max_(0.f, max_(max_(A[1], B[1]), C[1]) + b.padc);
+  Entry& e = b.rec[i];
+  e.hmax = max_(max_(A[2], B[2]), C[2]);
+  e.tri = (uint32_t)fc[3];
+  e.x0 = (uint16_t)(int32_t)min_(65535.f, u0 * kSub);
+  e.x1 = (uint16_t)(int32_t)min_(65535.f, u1 * kSub);
+  e.y0 = (uint16_t)(int32_t)min_(65535.f, v0 * kSub);
+  e.y1 = (uint16_t)(int32_t)min_(65535.f, v1 * kSub);
+  int32_t* rc = b.rect + 4 * i;
+  rc[0] = (int32_t)u0;
+  rc[1] = (int32_t)v0;
+  rc[2] = min_(b.nx - 1, (int32_t)u1);
+  rc[3] = min_(b.ny - 1, (int32_t)v1);
+}
+
+void boxes(const BoxJob& b) {
+  // a loop of its own, apart from the counting: ~10% of the binning's time saved here (an AVX2
+  // version, eight triangles at a time, saved a few percent more and was not kept)
+  for (int64_t i = 0; i < b.n; ++i) box_one(b, i);
+}
+
 }  // namespace
 
 // What one thread reuses from node to node.
@@ -214,36 +256,13 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         // the same depth keys, so one order per class, sorted once, leaves each cell's list sorted.
         const int32_t* df = depth_faces_.data() + 4 * (size_t)depth_class(f) * nf;
         const float* P = s.P.data();
-        // A triangle's padded 2D box in cell units (truncating non-negative values is floor,
-        // without a libm call), and the cells it covers.
-        auto entry_of = [&](const int32_t* fc, int32_t* rc) {
-          const float* A = P + 4 * (size_t)fc[0];
-          const float* B = P + 4 * (size_t)fc[1];
-          const float* C = P + 4 * (size_t)fc[2];
-          const float u0 = max_(0.f, min_(min_(A[0], B[0]), C[0]) - padc);
-          const float u1 = max_(0.f, max_(max_(A[0], B[0]), C[0]) + padc);
-          const float v0 = max_(0.f, min_(min_(A[1], B[1]), C[1]) - padc);
-          const float v1 = max_(0.f, max_(max_(A[1], B[1]), C[1]) + padc);
-          Entry e;
-          e.hmax = max_(max_(A[2], B[2]), C[2]);
-          e.tri = (uint32_t)fc[3];
-          e.x0 = (uint16_t)min_(65535.f, u0 * kSub);
-          e.x1 = (uint16_t)min_(65535.f, u1 * kSub);
-          e.y0 = (uint16_t)min_(65535.f, v0 * kSub);
-          e.y1 = (uint16_t)min_(65535.f, v1 * kSub);
-          rc[0] = (int32_t)u0;
-          rc[1] = (int32_t)v0;
-          rc[2] = (int32_t)min_<int64_t>(nx - 1, (int64_t)u1);
-          rc[3] = (int32_t)min_<int64_t>(ny - 1, (int64_t)v1);
-          return e;
-        };
         // pass 1, far side first: each triangle's entry and cells, kept for the scatter, and the
         // counts of its cells
+        boxes(BoxJob{P, df, nf, padc, (int32_t)nx, (int32_t)ny, s.rec.data(), s.rect.data()});
         uint32_t* cnt = s.start.data() + 1;
         for (int64_t i = 0; i < nf; ++i) {
           const int32_t* fc = df + 4 * i;
-          int32_t* rc = s.rect.data() + 4 * i;
-          s.rec[i] = entry_of(fc, rc);
+          const int32_t* rc = s.rect.data() + 4 * i;
           if (bounded) s.hmin[fc[3]] = min_(min_(P[4 * (size_t)fc[0] + 2], P[4 * (size_t)fc[1] + 2]), P[4 * (size_t)fc[2] + 2]);
           if (rc[2] - rc[0] <= 1 && rc[3] - rc[1] <= 1) {
             // most triangles cover at most 2 x 2 cells: counted without branching on how many
