@@ -96,7 +96,7 @@ def save_bits(key: str, bits: np.ndarray) -> Path:
     return p
 
 
-def cached_bake(vertices, faces, normals, points, weights=None, backend: str = "cpu", max_distance: float = math.inf,
+def cached_bake(vertices, faces, normals, points, weights=None, backend: str = "sweep", max_distance: float = math.inf,
                 progress=None, use_cache: bool = True):
     """sdprt.visibility.bake through the cache: (BakeResult, from_cache)."""
     from . import visibility

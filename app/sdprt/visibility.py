@@ -187,7 +187,7 @@ def resolve_backend(backend: str) -> str:
     return backend
 
 
-def bake(vertices, faces, normals=None, points=None, weights=None, backend: str = "cpu",
+def bake(vertices, faces, normals=None, points=None, weights=None, backend: str = "sweep",
          max_distance: float = math.inf, cell_size: float = 0.0, threads: int = 0,
          progress: bool | None = None, gl_resolution: int | None = None) -> BakeResult:
     """Visibility bits of every vertex at every node of `points`.
