@@ -77,6 +77,17 @@ class Renderer:
 
     # --- inputs --------------------------------------------------------------------------
 
+    def _put_buffer(self, name: str, data: bytes) -> None:
+        """The buffer `name` holds `data`: written in place when the size is unchanged, else
+        replaced (the old one released)."""
+        buf = self._bufs.get(name)
+        if buf is not None and buf.size == len(data):
+            buf.write(data)
+            return
+        if buf is not None:
+            self._bufs.pop(name).release()
+        self._bufs[name] = self.ctx.buffer(data)
+
     def set_stage(self, stage):
         """Geometry and materials (a render.stage.Stage). Clears the visibility until set again."""
         for name in ("pos", "nrm", "mat", "out", "index", "obj"):
@@ -105,9 +116,7 @@ class Renderer:
         self._offsets = off
         n_obj = len(off) - 1
         ids = np.repeat(np.arange(n_obj, dtype=np.uint32), np.diff(off))
-        if "obj" in self._bufs:
-            self._bufs.pop("obj").release()
-        self._bufs["obj"] = self.ctx.buffer(ids.tobytes())
+        self._put_buffer("obj", ids.tobytes())
         self._obj_rot = np.repeat(np.eye(3)[None], n_obj, axis=0)
         self._obj_light = [None] * n_obj
         self._upload_nodes()
@@ -148,14 +157,7 @@ class Renderer:
         if self.points is None or self.stage is None:
             return
         dirs = self.world_directions().reshape(-1, 3)
-        data = _vec4(dirs, np.tile(self.weights, self.n_objects)).tobytes()
-        buf = self._bufs.get("nodes")
-        if buf is not None and buf.size == len(data):
-            buf.write(data)
-        else:
-            if buf is not None:
-                self._bufs.pop("nodes").release()
-            self._bufs["nodes"] = self.ctx.buffer(data)
+        self._put_buffer("nodes", _vec4(dirs, np.tile(self.weights, self.n_objects)).tobytes())
 
     def set_geometry(self, vertices, normals) -> bool:
         """Rewrite the stage's vertex positions and normals in place (moving or deforming objects);
@@ -222,14 +224,7 @@ class Renderer:
         words = (len(self.points) + 31) // 32
         if bits.shape[1] != words:
             raise ValueError(f"visibility has {bits.shape[1]} words per vertex, {len(self.points)} nodes need {words}")
-        data = np.ascontiguousarray(bits, dtype=np.uint32).tobytes()
-        buf = self._bufs.get("bits")
-        if buf is not None and buf.size == len(data):
-            buf.write(data)
-        else:
-            if buf is not None:
-                self._bufs.pop("bits").release()
-            self._bufs["bits"] = self.ctx.buffer(data)
+        self._put_buffer("bits", np.ascontiguousarray(bits, dtype=np.uint32).tobytes())
         self.words_uploaded += bits.size
         self.bit_writes += 1
         self._versions["vis"] += 1
@@ -335,13 +330,7 @@ class Renderer:
         if self.mode not in _MODE_ID:
             raise ValueError(f"unknown shading mode {self.mode!r}; expected one of {', '.join(MODES)}")
         lk = self.object_lights().reshape(-1, 3)
-        if "light" in self._bufs and self._bufs["light"].size == 16 * len(lk):
-            self._bufs["light"].write(_vec4(lk).tobytes())
-        else:
-            old = self._bufs.pop("light", None)
-            if old is not None:
-                old.release()
-            self._bufs["light"] = self.ctx.buffer(_vec4(lk).tobytes())
+        self._put_buffer("light", _vec4(lk).tobytes())
         if self._sh is None:
             self._sh = self.env.sh9(self.rotation)
         cs = self._compute
