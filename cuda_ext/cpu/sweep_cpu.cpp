@@ -135,6 +135,9 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
     for (int a = 0; a < 3; ++a) nrm_[3 * i + a] = in.nrm[3 * r + a];
   }
   dirs_.assign(in.dirs, in.dirs + 3 * n_dirs_);
+  // the largest coordinate magnitude, for the part of the padding that follows float precision
+  for (float v : verts_) max_coord_ = max_(max_coord_, absf(v));
+  for (float v : origins_) max_coord_ = max_(max_coord_, absf(v));
   // About one mean edge: a ray's cell then holds a few triangles per layer of surface in front
   // of it; the per-node binning grows as the cells shrink.
   cell_ = cell > 0 ? cell : (float)mean_edge_length(tri_.data(), n_faces);
@@ -170,10 +173,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
   if (k0 < 0 || k1 > n_dirs_ || k0 > k1) throw std::invalid_argument("node range out of bounds");
   const int64_t nv = (int64_t)verts_.size() / 3, nf = (int64_t)faces_.size() / 3;
   const bool bounded = tmax_ < INFINITY;
-  // the largest coordinate magnitude, for the part of the padding that follows float precision
-  float M = 0.f;
-  for (float v : verts_) M = max_(M, absf(v));
-  for (float v : origins_) M = max_(M, absf(v));
+  const float M = max_coord_;
   TraceStats total;
   int64_t entries_total = 0;
   double bin_total = 0.0;

@@ -43,6 +43,7 @@ class HostSweep {
   int n_dirs_ = 0;
   int64_t n_recv_ = 0;
   float tmax_ = INFINITY;
+  float max_coord_ = 0.f;  // largest |coordinate| of the vertices and the ray origins
   float cell_ = 0.f;
   int64_t row_words_ = 0;
   std::vector<uint32_t> rows_;  // N x ceil(R/32)
