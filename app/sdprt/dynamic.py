@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .visibility import morton_order, offset_scale, unit_exponent, words_per_vertex
+from .visibility import faces_in_z_order, morton_order, offset_scale, unit_exponent, words_per_vertex
 
 COUNTERS = ("rays_traced_self", "rays_traced_cross", "rays_skipped_hemisphere", "rays_skipped_self_occluded",
             "rays_skipped_clean", "rays_skipped_static", "triangles_moved", "dirty_cells", "words_changed",
@@ -114,8 +114,7 @@ class DynamicScene:
         # receivers run in Z-order of their rest positions, and the grids store triangles in the
         # Z-order of their first corners: locality only, the bits do not depend on either
         self.orders = [np.ascontiguousarray(morton_order(o.rest_vertices), dtype=np.int64) for o in self.objects]
-        self.local_faces = [np.ascontiguousarray(o.faces[morton_order(o.rest_vertices[o.faces[:, 0]])])
-                            for o in self.objects]
+        self.local_faces = [faces_in_z_order(o.rest_vertices, o.faces) for o in self.objects]
         self._faces_world = np.concatenate([f.astype(np.int64) + b for f, b in
                                             zip(self.local_faces, self.offsets[:-1])]).astype(np.int32)
         self._face_object = np.concatenate([np.full(o.n_faces, i, np.int32) for i, o in enumerate(self.objects)])

@@ -15,7 +15,7 @@ import numpy as np
 from . import backend_info as _backends
 from .mesh import from_arrays
 
-BACKENDS = ("brute", "cpu", "sweep", "cuda", "gl-depth", "auto")
+BACKENDS = (*_backends.NAMES, "auto")
 
 
 def words_per_vertex(n: int) -> int:
@@ -170,6 +170,13 @@ def morton_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
     return np.argsort(code, kind="stable")
 
 
+def faces_in_z_order(vertices: np.ndarray, faces) -> np.ndarray:
+    """int32 faces sorted along a Z-order curve of their first corners: a cell's triangles then
+    sit close together in memory (locality only; the bits do not depend on it)."""
+    f32 = np.ascontiguousarray(faces, dtype=np.int32)
+    return np.ascontiguousarray(f32[morton_order(vertices[f32[:, 0]])]) if len(f32) else f32
+
+
 def offset_scale(vertices32: np.ndarray) -> float:
     """The magnitude the ray-origin offset is relative to (cuda_ext/include/sdprt/offset.h)."""
     s = float(np.abs(vertices32).max()) if len(vertices32) else 1.0
@@ -233,9 +240,7 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
 
     t0 = time.perf_counter()  # the build includes preparing and ordering the geometry
     v32, cell_size, tmax, e2 = tracer_inputs(vertices, cell_size, max_distance)
-    f32 = np.ascontiguousarray(faces, dtype=np.int32)
-    if len(f32):
-        f32 = np.ascontiguousarray(f32[morton_order(v32[f32[:, 0]])])
+    f32 = faces_in_z_order(v32, faces)
     x = np.ascontiguousarray(points, dtype=np.float64)
     grid = _core.Grid(v32, f32, None, cell_size, int(threads))
     t1 = time.perf_counter()
@@ -274,9 +279,7 @@ def trace_sweep(vertices, faces, normals, points, max_distance=math.inf, cell_si
 
     t0 = time.perf_counter()
     v32, cell_size, tmax, e2 = tracer_inputs(vertices, cell_size, max_distance)
-    f32 = np.ascontiguousarray(faces, dtype=np.int32)
-    if len(f32):  # triangles in Z-order: a cell's triangles sit close together in memory
-        f32 = np.ascontiguousarray(f32[morton_order(v32[f32[:, 0]])])
+    f32 = faces_in_z_order(v32, faces)
     x = np.ascontiguousarray(points, dtype=np.float64)
     nrm = np.ascontiguousarray(normals, dtype=np.float64)
     order = np.ascontiguousarray(morton_order(v32), dtype=np.int64)
