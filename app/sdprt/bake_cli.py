@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import backend_info
+
 
 def add_parser(sub):
     p = sub.add_parser("bake", help="compute per-vertex visibility bits and AO of a mesh or scene",
@@ -19,7 +21,7 @@ def add_parser(sub):
     g = p.add_mutually_exclusive_group()
     g.add_argument("--t", type=int, default=None, help="order of the shipped spherical design (default 21)")
     g.add_argument("--points", type=Path, help="a file of 'x y z' unit rows, equal weights")
-    p.add_argument("--backend", default="sweep", choices=["brute", "cpu", "sweep", "cuda", "gl-depth", "auto"],
+    p.add_argument("--backend", default="sweep", choices=(*backend_info.NAMES, "auto"),
                    help="sweep (default; exact, the fastest on the CPU), cpu (the hash grid), brute, cuda, gl-depth, auto")
     p.add_argument("--max-distance", type=float, default=math.inf, help="AO ray length (default unbounded)")
     p.add_argument("--cell-size", type=float, default=0.0,
