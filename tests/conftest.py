@@ -93,3 +93,21 @@ def closed_meshes_moved(rng):
     m = trimesh.util.concatenate([p.apply_translation(o) for p, o in zip(parts, offs)])
     v = m.vertices @ random_rotation(rng).T + rng.uniform(-50, 50, size=3)
     return v, np.asarray(m.faces), M.area_weighted_normals(v, m.faces)
+
+
+def baked_renderer(ctx, stage, env=None, t=9, max_distance=float("inf")):
+    """A Renderer on `stage`, its visibility baked at the t-design (cpu backend), `env` set when
+    given. Returns (renderer, bake result)."""
+    from sdprt import designs
+    from sdprt.render import Renderer
+    from sdprt.visibility import bake
+
+    pts, w = designs.load(t)
+    res = bake(stage.vertices, stage.faces, stage.normals, pts, w, backend="cpu", max_distance=max_distance,
+               progress=False)
+    r = Renderer(ctx)
+    r.set_stage(stage)
+    r.set_visibility(res)
+    if env is not None:
+        r.set_environment(env)
+    return r, res

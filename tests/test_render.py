@@ -8,9 +8,10 @@ import math
 import numpy as np
 
 from conftest import assert_same_silhouette
-from sdprt import designs, lighting
-from sdprt.render import OffscreenTarget, OrbitCamera, Renderer, build_stage
-from sdprt.visibility import bake, unpack_bits
+from conftest import baked_renderer as make
+from sdprt import lighting
+from sdprt.render import OffscreenTarget, OrbitCamera, build_stage
+from sdprt.visibility import unpack_bits
 
 
 
@@ -30,17 +31,6 @@ def box(extent, center):
     m = m.subdivide().subdivide()
     v = np.asarray(m.vertices) + np.asarray(center)
     return v, np.asarray(m.faces, dtype=np.int32), np.asarray(m.vertex_normals)
-
-
-def make(ctx, stage, env, t=9, max_distance=math.inf):
-    pts, w = designs.load(t)
-    res = bake(stage.vertices, stage.faces, stage.normals, pts, w, backend="cpu", max_distance=max_distance,
-               progress=False)
-    r = Renderer(ctx)
-    r.set_stage(stage)
-    r.set_visibility(res)
-    r.set_environment(env)
-    return r, res
 
 
 def test_convex_sphere_in_constant_light_has_uniform_ao(ctx):

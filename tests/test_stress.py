@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from conftest import baked_renderer
 from sdprt import designs, lighting
 from sdprt import mesh as M
 from sdprt import visibility as V
@@ -304,14 +305,8 @@ def _small_stage():
 
 
 def test_extreme_dynamic_range_radiance_buffer(gl):
-    from sdprt.render import Renderer
-
     st = _small_stage()
-    x, w = designs.load(21)
-    res = V.bake(st.vertices, st.faces, st.normals, x, w, progress=False)
-    r = Renderer(gl)
-    r.set_stage(st)
-    r.set_visibility(res)
+    r, res = baked_renderer(gl, st, t=21)
     for env in _hdr_environments():
         r.set_environment(env)
         for mode in ("ao", "diffuse", "glossy"):
@@ -339,15 +334,10 @@ def _rss_mb() -> float:
 def test_ten_thousand_frames_do_not_grow_memory(gl):
     """10,000 frames at 64x64 with the light turning every frame (the radiance pass reruns each
     time) and the image read back: resident memory after warm-up grows by less than 20 MB."""
-    from sdprt.render import OffscreenTarget, OrbitCamera, Renderer
+    from sdprt.render import OffscreenTarget, OrbitCamera
 
     st = _small_stage()
-    x, w = designs.load(7)
-    res = V.bake(st.vertices, st.faces, st.normals, x, w, progress=False)
-    r = Renderer(gl)
-    r.set_stage(st)
-    r.set_visibility(res)
-    r.set_environment(lighting.SkyEnv())
+    r, res = baked_renderer(gl, st, lighting.SkyEnv(), t=7)
     r.mode = "diffuse"
     cam = OrbitCamera(fov_y=40)
     cam.frame(st.center, st.radius, 1.0)
@@ -371,17 +361,12 @@ def test_ten_thousand_frames_do_not_grow_memory(gl):
 
 def test_renderer_ao_buffer_at_n7939_matches_float64(gl):
     """The compute shader's own float32 sum, read back from its radiance buffer."""
-    from sdprt.render import Renderer, build_stage
+    from sdprt.render import build_stage
 
     m = trimesh.creation.icosphere(2, radius=0.5).apply_translation((0, 0.5, 0))
     st = build_stage(np.asarray(m.vertices), np.asarray(m.faces, np.int32), np.asarray(m.vertex_normals),
                      plane=True, plane_cells=8)
-    x, w = designs.load(125)
-    res = V.bake(st.vertices, st.faces, st.normals, x, w, progress=False)
-    r = Renderer(gl)
-    r.set_stage(st)
-    r.set_visibility(res)
-    r.set_environment(lighting.ConstantEnv())
+    r, res = baked_renderer(gl, st, lighting.ConstantEnv(), t=125)
     r.mode = "ao-only"
     r.update_radiance(np.array([0.0, 1.0, 3.0]), force=True)
     gpu = r.vertex_radiance()[:, 3].astype(np.float64)
