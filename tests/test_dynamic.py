@@ -309,3 +309,32 @@ def test_cuda_wiring_with_the_host_standing_in_for_the_device(monkeypatch):
         assert np.array_equal(np.sort(ra.changed_words), np.sort(rb.changed_words)), t
         assert ra.rays_traced == rb.rays_traced, t
     assert calls["full"] > 0 and calls["inc"] > 0
+
+
+@pytest.mark.parametrize("motion", ["bulge", "rigid"])
+def test_benchmark_motions_step_to_the_full_bake(motion):
+    # bench/incremental.py's two motions on a small closed mesh: one step equals a full bake; a
+    # patch split off and moved rigidly traces no self rays; a bulge retraces at least every ray
+    # of its moved receivers (the floor the benchmark reports)
+    from sdprt.bench import incremental
+    from sdprt.mesh import from_arrays
+
+    ico = trimesh.creation.icosphere(subdivisions=3)
+    bumpy = ico.vertices * (1.0 + 0.15 * np.sin(5.0 * ico.vertices[:, :1]))
+    mesh = from_arrays(bumpy, ico.faces, name="bumpy")
+    rows = incremental.run(mesh, fractions=(0.05, 0.15), t=7, log=lambda *_: None, motion=motion)
+    for r in rows:
+        assert r["bits_equal"], r
+        assert 0 < r["step_rays"] < r["full_rays"]
+        if motion == "bulge":
+            assert r["step_rays"] >= r["moved_receiver_rays"] > 0
+        else:
+            assert r["triangles_moved"] == round(r["fraction"] * mesh.n_faces)
+    if motion == "rigid":
+        scene = incremental.rigid_scene(mesh, 0.05)
+        d = DynamicScene(scene, *designs.load(7))
+        d.bake_full(0.0)
+        rep = d.step(1.0)
+        assert rep.counters["rays_traced_self"] == 0 and rep.by_object[0]["rays_traced_cross"] > 0
+    with pytest.raises(ValueError, match="motion"):
+        incremental.run(mesh, fractions=(0.05,), t=7, log=lambda *_: None, motion="wobble")

@@ -90,8 +90,9 @@ def main(argv=None) -> int:
         from . import incremental
 
         bunny = load_mesh(a.shared / "reference" / "stanford-bunny.ply")
-        for backend in ("cpu", "cuda"):
-            inc += incremental.run(bunny, fractions=(0.01, 0.05, 0.2), backend=backend)
+        for motion in ("bulge", "rigid"):
+            for backend in ("cpu", "cuda"):
+                inc += incremental.run(bunny, fractions=(0.01, 0.05, 0.2), backend=backend, motion=motion)
         print("\nIncremental update (stanford-bunny, t = 21)\n" + incremental.table(inc))
     if a.json:
         a.json.write_text(json.dumps({"bake": rows, "incremental": inc}, indent=1))

@@ -1,6 +1,8 @@
 """Incremental update against a full rebake, by the fraction of the triangles that move
-(issue 7): a compact patch of a mesh bulges out along its normals; one step from the rest state
-is compared, in ms and rays, with a full bake of the moved state, and checked bit for bit."""
+(issue 7), in two kinds of motion. `bulge`: a compact patch of a mesh deforms (bulges out along its
+normals). `rigid`: the same patch is its own object and moves rigidly (a small turn and shift),
+beside the rest of the mesh and a ground plane. One step from the rest state is compared, in ms and
+rays, with a full bake of the moved state, and checked bit for bit."""
 
 from __future__ import annotations
 
@@ -13,9 +15,9 @@ from ..dynamic import DynamicScene
 
 
 class _Scene:
-    def __init__(self, obj):
-        self.name = "bulge"
-        self.objects = [obj]
+    def __init__(self, *objects, name="bulge"):
+        self.name = name
+        self.objects = list(objects)
         self.ao_max_distance = None
 
 
@@ -46,50 +48,146 @@ class _Bulge:
         return self.local_vertices(t)
 
 
-def patch(mesh, fraction: float, seed: int = 0) -> np.ndarray:
-    """Vertices of the faces nearest a random face: about `fraction` of all faces."""
+class _Piece:
+    """Some faces of a mesh as an object of their own, still at t = 0 and moved by `motion`
+    (a 4 x 4 rigid transform) at t > 0."""
+
+    def __init__(self, name, vertices, faces, normals, motion=None):
+        used, inverse = np.unique(faces.ravel(), return_inverse=True)
+        self.name = name
+        self.faces = np.ascontiguousarray(inverse.reshape(-1, 3), dtype=np.int32)
+        self.rest_vertices = np.ascontiguousarray(vertices[used])
+        self._n = np.ascontiguousarray(normals[used])
+        self.n_vertices, self.n_faces = len(used), len(self.faces)
+        self._motion = np.eye(4) if motion is None else motion
+
+    def local_vertices(self, t):
+        return self.rest_vertices.copy()
+
+    def local_normals(self, t):
+        return self._n.copy()
+
+    def transform(self, t):
+        return (self._motion if t > 0 else np.eye(4)).copy()
+
+    def world_vertices(self, t):
+        M = self.transform(t)
+        return self.rest_vertices @ M[:3, :3].T + M[:3, 3]
+
+
+def _turn_and_shift(centre, axis, degrees, shift):
+    """The rigid transform: a turn about `axis` through `centre`, then a shift."""
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_rotvec(np.radians(degrees) * axis / np.linalg.norm(axis)).as_matrix()
+    M = np.eye(4)
+    M[:3, :3] = R
+    M[:3, 3] = centre - R @ centre + shift
+    return M
+
+
+def _ground(mesh, n: int = 32):
+    """A square plane under the mesh, n x n quads, twice its footprint, facing up (+y)."""
+    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+    c, half = 0.5 * (lo + hi), float(np.max(hi - lo))
+    g = np.linspace(-half, half, n + 1)
+    X, Z = np.meshgrid(c[0] + g, c[2] + g, indexing="ij")
+    v = np.stack([X.ravel(), np.full(X.size, lo[1] - 1e-3 * half), Z.ravel()], axis=1)
+    i = np.arange((n + 1) * (n + 1)).reshape(n + 1, n + 1)
+    a, b, cc, d = i[:-1, :-1].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel(), i[:-1, 1:].ravel()
+    f = np.concatenate([np.stack([a, d, cc], 1), np.stack([a, cc, b], 1)])
+    return _Piece("ground", v, f, np.tile([0.0, 1.0, 0.0], (len(v), 1)))
+
+
+def rigid_scene(mesh, fraction: float, seed: int = 0) -> _Scene:
+    """The mesh split into a compact patch of `fraction` of its faces (all of them at 1.0) and the
+    rest, on a ground plane; at t > 0 the patch turns by 2 degrees about its centre and shifts by
+    0.5% of the diagonal along its mean normal."""
+    faces = patch_faces(mesh, fraction, seed) if fraction < 1.0 else np.arange(mesh.n_faces)
+    rest = np.setdiff1d(np.arange(mesh.n_faces), faces)
+    diag = float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
+    pv = np.unique(mesh.faces[faces].ravel())
+    nrm = mesh.normals[pv].mean(0)
+    nrm = nrm / (np.linalg.norm(nrm) or 1.0)
+    axis = np.cross(nrm, [0.3, 1.0, 0.2])
+    M = _turn_and_shift(mesh.vertices[pv].mean(0), axis if np.linalg.norm(axis) > 0 else np.array([0.0, 1.0, 0.0]),
+                        2.0, 0.005 * diag * nrm)
+    objects = [_Piece("patch", mesh.vertices, mesh.faces[faces], mesh.normals, M)]
+    if len(rest):
+        objects.append(_Piece("rest", mesh.vertices, mesh.faces[rest], mesh.normals))
+    objects.append(_ground(mesh))
+    return _Scene(*objects, name="rigid")
+
+
+def patch_faces(mesh, fraction: float, seed: int = 0) -> np.ndarray:
+    """The faces nearest a random face: about `fraction` of all faces."""
     rng = np.random.default_rng(seed)
     c = mesh.vertices[mesh.faces].mean(axis=1)
     centre = c[rng.integers(len(c))]
     k = max(1, int(round(fraction * len(c))))
-    faces = np.argsort(np.linalg.norm(c - centre, axis=1))[:k]
-    return np.unique(mesh.faces[faces].ravel())
+    return np.argsort(np.linalg.norm(c - centre, axis=1))[:k]
 
 
-def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend: str = "cpu") -> list[dict]:
+def patch(mesh, fraction: float, seed: int = 0) -> np.ndarray:
+    """Vertices of the faces nearest a random face: about `fraction` of all faces."""
+    return np.unique(mesh.faces[patch_faces(mesh, fraction, seed)].ravel())
+
+
+def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend: str = "cpu",
+        motion: str = "bulge") -> list[dict]:
     x, w = designs.load(t)
     amount = 0.01 * float(np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
     rows = []
     for f in fractions:
-        verts = patch(mesh, f) if f < 1.0 else np.arange(mesh.n_vertices)
-        obj = _Bulge(mesh, verts, amount)
-        inc = DynamicScene(_Scene(obj), x, w, backend=backend)
+        if motion == "rigid":
+            scene = rigid_scene(mesh, f)
+            moved_tris = scene.objects[0].n_faces
+        elif motion == "bulge":
+            verts = patch(mesh, f) if f < 1.0 else np.arange(mesh.n_vertices)
+            scene = _Scene(_Bulge(mesh, verts, amount))
+        else:
+            raise ValueError(f"motion must be 'bulge' or 'rigid', not {motion!r}")
+        inc = DynamicScene(scene, x, w, backend=backend)
         inc.bake_full(0.0)
         step = inc.step(1.0)
-        full = DynamicScene(_Scene(obj), x, w, backend=backend)
+        full = DynamicScene(scene, x, w, backend=backend)
         t0 = time.perf_counter()
         rf = full.bake_full(1.0)
         full_s = time.perf_counter() - t0
-        moved_tris = int(step.counters["triangles_moved"])
-        row = {"mesh": mesh.name, "backend": backend, "fraction": f, "faces": mesh.n_faces, "triangles_moved": moved_tris,
+        if motion == "bulge":
+            moved_tris = int(step.counters["triangles_moved"])
+        # the rays of the receivers that moved, which the update retraces whatever else it skips (the
+        # issue's rule): a floor under its rays. Under rigid motion only their cross rays, and no
+        # floor: what the object's own triangles block stays blocked.
+        floor = 0
+        if motion == "bulge":
+            o = scene.objects[0]
+            n1 = o.local_normals(1.0)
+            moved = np.any(o.local_vertices(1.0) != o.rest_vertices, axis=1) | np.any(n1 != o.local_normals(0.0), axis=1)
+            floor = int(np.count_nonzero(n1[moved] @ x.T > 0))
+        row = {"mesh": mesh.name, "backend": backend, "motion": motion, "fraction": f, "faces": mesh.n_faces,
+               "triangles_moved": moved_tris,
                "moved_fraction": moved_tris / mesh.n_faces, "step_ms": 1e3 * step.seconds,
                "full_ms": 1e3 * full_s, "step_rays": step.rays_traced, "full_rays": rf.rays_traced,
                "rays_skipped_clean": int(step.counters["rays_skipped_clean"]),
                "dirty_cells": int(step.counters["dirty_cells"]),
                "cost_ratio_ms": step.seconds / full_s, "cost_ratio_rays": step.rays_traced / max(1, rf.rays_traced),
+               "moved_receiver_rays": floor, "floor_ratio_rays": floor / max(1, rf.rays_traced),
                "bits_equal": bool(np.array_equal(inc.bits(), full.bits()))}
         rows.append(row)
-        log(f"  {mesh.name} ({backend}) moved {row['moved_fraction']:.1%}: step {row['step_ms']:.0f} ms / {row['step_rays']} rays, "
+        log(f"  {mesh.name} ({backend}, {motion}) moved {row['moved_fraction']:.1%}: step {row['step_ms']:.0f} ms / {row['step_rays']} rays, "
             f"full {row['full_ms']:.0f} ms / {row['full_rays']} rays ({row['cost_ratio_ms']:.1%} of the time), "
             f"bits equal: {row['bits_equal']}")
     return rows
 
 
 def table(rows) -> str:
-    out = ["| mesh | backend | moved triangles | step ms | full ms | step / full (time) | step rays | full rays | "
-           "step / full (rays) | = full |", "|---|---|---|---|---|---|---|---|---|---|"]
+    out = ["| mesh | motion | backend | moved triangles | step ms | full ms | step / full (time) | step rays | full rays | "
+           "step / full (rays) | moved receivers' rays / full | = full |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        out.append(f"| {r['mesh']} | {r.get('backend', 'cpu')} | {r['triangles_moved']} ({r['moved_fraction']:.1%}) | {r['step_ms']:.0f} | "
+        floor = f"{r['floor_ratio_rays']:.1%}" if r.get("motion", "bulge") == "bulge" and "floor_ratio_rays" in r else "-"
+        out.append(f"| {r['mesh']} | {r.get('motion', 'bulge')} | {r.get('backend', 'cpu')} | {r['triangles_moved']} "
+                   f"({r['moved_fraction']:.1%}) | {r['step_ms']:.0f} | "
                    f"{r['full_ms']:.0f} | {r['cost_ratio_ms']:.1%} | {r['step_rays']} | {r['full_rays']} | "
-                   f"{r['cost_ratio_rays']:.1%} | {r['bits_equal']} |")
+                   f"{r['cost_ratio_rays']:.1%} | {floor} | {r['bits_equal']} |")
     return "\n".join(out)

@@ -121,9 +121,10 @@ def main(args) -> int:
     for name in (cfg["incremental"] if "incremental" in only else ()):
         m = meshes.get(name)
         if m is not None:
-            res["incremental"] += incremental.run(m, log=log)
-            if backend_info.status("cuda")["available"]:
-                res["incremental"] += incremental.run(m, log=log, backend="cuda")
+            for motion in ("bulge", "rigid"):
+                res["incremental"] += incremental.run(m, log=log, motion=motion)
+                if backend_info.status("cuda")["available"]:
+                    res["incremental"] += incremental.run(m, log=log, backend="cuda", motion=motion)
 
     res["missing"] = meshes.missing
     res["seconds_total"] = time.perf_counter() - t_start
@@ -408,15 +409,19 @@ def incremental_section(res) -> list[str]:
     if not rows:
         return []
     L = ["## Incremental update against a full rebake", "",
-         "A compact patch of the mesh (the given fraction of its triangles) bulges out along its normals by 1% "
-         "of the bounding-box diagonal; one incremental step from the rest state against a full bake of the "
-         "moved state, on the cpu backend, and on cuda where a device is present (the host's grid update, "
-         "the retrace on the device). '= full' checks the bits.", "",
+         "A compact patch of the mesh (the given fraction of its triangles) moves, in two ways. 'bulge': it "
+         "deforms, out along its normals by 1% of the bounding-box diagonal. 'rigid': it is an object of its "
+         "own beside the rest of the mesh, on a ground plane, and turns by 2 degrees and shifts by 0.5% of the "
+         "diagonal. One incremental step from the rest state against a full bake of the moved state (of the "
+         "same scene: for 'rigid' three objects, whose full bake also traces the rays between them), on the "
+         "cpu backend, and on cuda where a device is present (the host's grid update, the retrace on the "
+         "device). '= full' checks the bits. 'moved receivers' rays' is the floor under a deformation's "
+         "rays: every ray of a receiver that moved is retraced.", "",
          incremental.table(rows), ""]
     at5 = [r for r in rows if abs(r["fraction"] - 0.05) < 1e-9]
     for r in at5:
         verdict = "meets" if r["cost_ratio_ms"] <= 0.05 else "misses"
-        L.append(f"Moving {r['moved_fraction']:.1%} of {r['mesh']} ({r.get('backend', 'cpu')}) costs {r['cost_ratio_ms']:.1%} of a rebake's time "
+        L.append(f"Moving {r['moved_fraction']:.1%} of {r['mesh']} ({r.get('motion', 'bulge')}, {r.get('backend', 'cpu')}) costs {r['cost_ratio_ms']:.1%} of a rebake's time "
                  f"and {r['cost_ratio_rays']:.1%} of its rays: this {verdict} the goal of 5%.")
     L.append("")
     return L
