@@ -104,6 +104,39 @@ def test_incremental_equals_full_under_random_motion(seed):
         assert rep.counters["words_changed"] == len(rep.changed_words)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_cross_rays_by_sweep_or_grid_give_the_same_bits(seed, monkeypatch):
+    # the cost model picks the sweep or the grid for an object's cross rays from scratch; force
+    # each, and both the full bakes and the incremental steps agree bit for bit
+    import sdprt.dynamic as D
+
+    x, w = designs.load(7)
+    scene = make_scene(seed + 20, max_distance=None if seed % 2 else 1.5)
+    runs = {}
+    for way, grid_ns in (("sweep", 1e12), ("grid", 0.0)):
+        monkeypatch.setattr(D, "GRID_RAY_NS", grid_ns)
+        inc = DynamicScene(scene, x, w)
+        first = inc.bake_full(0)
+        sweeps = first.counters["cross_sweeps"]
+        bits = [inc.bits()]
+        for t in range(1, 5):
+            rep = inc.step(t)
+            sweeps += rep.counters["cross_sweeps"]
+            bits.append(inc.bits())
+            full = DynamicScene(scene, x, w)
+            full.bake_full(t)
+            assert np.array_equal(bits[-1], full.bits()), f"{way}: seed {seed} step {t}"
+            assert rep.counters["words_changed"] == len(rep.changed_words)
+        runs[way] = (bits, sweeps, first.counters)
+    # every object from scratch at frame 0, and a moved one in some step
+    assert runs["grid"][1] == 0 and runs["sweep"][1] > len(scene.objects)
+    for a, b in zip(runs["sweep"][0], runs["grid"][0]):
+        assert np.array_equal(a, b)
+    # the same rays, counted the same way
+    for k in ("rays_traced_cross", "rays_skipped_hemisphere", "rays_skipped_self_occluded"):
+        assert runs["sweep"][2][k] == runs["grid"][2][k], k
+
+
 def test_incremental_equals_full_on_shipped_animated_scenes():
     x, w = designs.load(5)
     for name in ("default", "cornell", "spin", "flag", "bend"):

@@ -28,11 +28,21 @@ from .visibility import faces_in_z_order, morton_order, offset_scale, unit_expon
 
 COUNTERS = ("rays_traced_self", "rays_traced_cross", "rays_skipped_hemisphere", "rays_skipped_self_occluded",
             "rays_skipped_clean", "rays_skipped_static", "triangles_moved", "dirty_cells", "words_changed",
-            "full_rebakes")
+            "full_rebakes", "cross_sweeps")
 
 # A deforming object of which more than this fraction of the vertices moved is re-traced in full
 # (same bits, measured cheaper than an update: bench/incremental.py).
 REBAKE_FRACTION = 0.5
+
+# The cost model that picks, per object, how its cross rays are traced from scratch (both give the
+# same bits): the grid costs about GRID_RAY_NS per ray; the sweep SWEEP_BIN_NS per (node, occluding
+# triangle) for its 2D grids plus SWEEP_RAY_NS per ray. Thread-nanoseconds, measured on the 2-core
+# development VM (bench/incremental.py, sdprt bench); only their ratios matter.
+GRID_RAY_NS, SWEEP_BIN_NS, SWEEP_RAY_NS = 500.0, 26.0, 120.0
+
+
+def _popcount(bits: np.ndarray) -> int:
+    return int(np.unpackbits(np.ascontiguousarray(bits).view(np.uint8)).sum())
 
 
 def _add(total: dict, s: dict, kind: str, per_object: dict | None = None) -> None:
@@ -144,6 +154,28 @@ class DynamicScene:
         sw.bits(bits, self.threads)
         return s
 
+    def _cross_by_sweep(self, i: int, rays: int) -> bool:
+        """Are object i's `rays` cross rays cheaper traced by a sweep of all its receivers over
+        the other objects' triangles than one by one over the world grid? (Host only.)"""
+        if self.backend == "cuda":
+            return False
+        st = self.states[i]
+        others = len(self._face_object) - self.objects[i].n_faces
+        sweep = len(self.points) * others * SWEEP_BIN_NS + _popcount(st.self_bits) * SWEEP_RAY_NS
+        return sweep < rays * GRID_RAY_NS
+
+    def _cross_sweep(self, i: int, allpos: np.ndarray) -> dict:
+        """Object i's cross-visibility from scratch by the sweep: its receivers, the rays its
+        self-visibility leaves open, against the other objects' triangles (the grid's exclude,
+        as a choice of faces). The same bits as the world grid's trace."""
+        st = self.states[i]
+        sw = self._core.Sweep(allpos, self._faces_world[self._face_object != i], st.world_pos, st.world_nrm,
+                              self.directions(i), self._tmax_world(), offset_scale(st.world_pos), 0.0,
+                              self.orders[i], self.threads, mask=st.self_bits)
+        s = sw.run(0, len(self.points), self.threads)
+        sw.bits(st.cross_bits, self.threads)
+        return s
+
     def _retrace(self, g, pos, nrm, dirs, bits, moved, tmax, scale, exclude, mask, order):
         m = np.ascontiguousarray(moved, dtype=np.uint8)
         if self.backend == "cuda":
@@ -199,9 +231,13 @@ class DynamicScene:
             self.world_grid = core.Grid(allpos, self._faces_world, self._face_object, 0.0, self.threads)
             for i, st in enumerate(self.states):
                 st.cross_bits = np.zeros_like(st.self_bits)
-                s = self._trace(self.world_grid, st.world_pos, st.world_nrm, self.directions(i), st.cross_bits,
-                                self._tmax_world(), offset_scale(st.world_pos),
-                                np.full(len(st.world_pos), i, np.int32), st.self_bits, self.orders[i])
+                if self._cross_by_sweep(i, _popcount(st.self_bits)):
+                    s = self._cross_sweep(i, allpos)
+                    counters["cross_sweeps"] += 1
+                else:
+                    s = self._trace(self.world_grid, st.world_pos, st.world_nrm, self.directions(i), st.cross_bits,
+                                    self._tmax_world(), offset_scale(st.world_pos),
+                                    np.full(len(st.world_pos), i, np.int32), st.self_bits, self.orders[i])
                 _add(counters, s, "cross", per[i])
         self.t = float(t)
         return StepReport(self.t, counters, time.perf_counter() - t0, per)
@@ -266,6 +302,13 @@ class DynamicScene:
                 if not moved.any() and n_moved == 0:
                     counters["rays_skipped_static"] += o.n_vertices * len(self.points)
                     per[i]["rays_skipped_static"] += o.n_vertices * len(self.points)
+                    continue
+                if moved.mean() > REBAKE_FRACTION and self._cross_by_sweep(i, _popcount(st.self_bits[moved])):
+                    # most of its receivers moved (a rigid motion moves them all): their cross rays
+                    # from scratch, by the sweep, when that costs less than retracing them
+                    s = self._cross_sweep(i, allpos)
+                    counters["cross_sweeps"] += 1
+                    _add(counters, s, "cross", per[i])
                     continue
                 s, _ = self._retrace(self.world_grid, wp, wn, self.directions(i), st.cross_bits, moved,
                                      self._tmax_world(), offset_scale(wp), np.full(len(wp), i, np.int32),

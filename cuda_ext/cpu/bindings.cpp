@@ -197,16 +197,23 @@ NB_MODULE(_core, m) {
       .def("__init__",
            [](HostSweep* self, In<float, 3> vertices, In<int32_t, 3> faces, In<float, 3> pos, In<double, 3> nrm,
               In<double, 3> dirs, float tmax, float scale, float cell_size, std::optional<In1<int64_t>> order,
-              int threads) {
+              int threads,
+              std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>> mask) {
              require_mesh(vertices, faces);
              if (faces.shape(0) >= (1ull << 32)) throw std::invalid_argument("faces: at most 2^32 - 1 triangles");
              if (!std::isfinite(cell_size) || cell_size < 0) throw std::invalid_argument("cell_size must be finite and >= 0");
-             const Receivers in = check_receivers(pos, nrm, dirs, tmax, scale, order);
+             Receivers in = check_receivers(pos, nrm, dirs, tmax, scale, order);
+             if (mask) {
+               if ((int64_t)mask->shape(0) != in.count || (int)mask->shape(1) != words_per_vertex(in.n_dirs))
+                 throw std::invalid_argument("mask: expected shape (" + std::to_string(in.count) + ", " +
+                                             std::to_string(words_per_vertex(in.n_dirs)) + ")");
+               in.mask = mask->data();
+             }
              new (self) HostSweep(vertices.data(), (int64_t)vertices.shape(0), faces.data(), (int64_t)faces.shape(0),
                                   in, cell_size, threads);
            },
            "vertices"_a, "faces"_a, "positions"_a, "normals"_a, "directions"_a, "tmax"_a, "scale"_a,
-           "cell_size"_a = 0.f, "order"_a = nb::none(), "threads"_a = 0)
+           "cell_size"_a = 0.f, "order"_a = nb::none(), "threads"_a = 0, "mask"_a = nb::none())
       .def("run",
            [](HostSweep& s, int k0, int k1, int threads) {
              TraceStats st;

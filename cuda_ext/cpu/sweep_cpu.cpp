@@ -135,6 +135,17 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
     for (int a = 0; a < 3; ++a) nrm_[3 * i + a] = in.nrm[3 * r + a];
   }
   dirs_.assign(in.dirs, in.dirs + 3 * n_dirs_);
+  // the mask, node-major and in processing order like the rows: a node reads one row of it
+  if (in.mask) {
+    const int W = words_per_vertex(n_dirs_);
+    const int64_t rw = (n_recv_ + 31) / 32;
+    mask_rows_.assign((size_t)n_dirs_ * rw, 0u);
+    for (int64_t i = 0; i < n_recv_; ++i) {
+      const uint32_t* m = in.mask + (size_t)order_[i] * W;
+      for (int k = 0; k < n_dirs_; ++k)
+        if (get_bit(m, k)) mask_rows_[(size_t)k * rw + (i >> 5)] |= 1u << (i & 31);
+    }
+  }
   // the largest coordinate magnitude, for the part of the padding that follows float precision
   for (float v : verts_) max_coord_ = max_(max_coord_, absf(v));
   for (float v : origins_) max_coord_ = max_(max_coord_, absf(v));
@@ -318,13 +329,25 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       }
       my_bin += omp_get_wtime() - tb;
 
-      // the receivers this node is in front of, listed without branching on each
+      // the receivers this node is in front of (and the mask lets through), listed without
+      // branching on each
       int64_t n_front = 0;
       for (int64_t i = 0; i < n_recv_; ++i) {
         s.front[n_front] = i;
         n_front += in_front(nrm_.data() + 3 * i, dk);
       }
       st.rays_skipped_hemisphere += (uint64_t)(n_recv_ - n_front);
+      if (!mask_rows_.empty()) {
+        const uint32_t* mrow = mask_rows_.data() + (size_t)k * row_words_;
+        int64_t kept = 0;
+        for (int64_t q = 0; q < n_front; ++q) {
+          const int64_t i = s.front[q];
+          s.front[kept] = i;
+          kept += (mrow[i >> 5] >> (i & 31)) & 1u;
+        }
+        st.rays_skipped_mask += (uint64_t)(n_front - kept);
+        n_front = kept;
+      }
       st.rays_traced += (uint64_t)n_front;
       if (!any) {  // no triangles: every ray in front is open
         for (int64_t q = 0; q < n_front; ++q) {

@@ -15,8 +15,9 @@ struct SweepScratch;  // sweep_cpu.cpp: what one thread reuses from node to node
 
 class HostSweep {
  public:
-  // vertices V x 3 and faces F x 3 (checked by the caller), receivers as for trace_host (no
-  // exclude, no mask: the sweep bakes whole meshes). cell: the 2D cell width, 0 = from the mesh.
+  // vertices V x 3 and faces F x 3 (checked by the caller), receivers as for trace_host but
+  // without exclude (pass only the faces that count as occluders): a ray whose bit in in.mask is 0
+  // is not traced (bit 0, counted as skipped by the mask). cell: the 2D cell width, 0 = from the mesh.
   HostSweep(const float* vertices, int64_t n_vertices, const int32_t* faces, int64_t n_faces,
             const Receivers& in, float cell, int threads);
 
@@ -47,6 +48,7 @@ class HostSweep {
   float cell_ = 0.f;
   int64_t row_words_ = 0;
   std::vector<uint32_t> rows_;  // N x ceil(R/32)
+  std::vector<uint32_t> mask_rows_;  // N x ceil(R/32), in processing order; empty: no mask
   std::vector<std::shared_ptr<SweepScratch>> scratch_;  // one per thread
   int64_t entries_ = 0;
   double seconds_bin_ = 0.0;

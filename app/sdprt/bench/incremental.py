@@ -12,6 +12,7 @@ import numpy as np
 
 from .. import designs
 from ..dynamic import DynamicScene
+from ..visibility import trace_sweep
 
 
 class _Scene:
@@ -154,6 +155,14 @@ def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend:
         t0 = time.perf_counter()
         rf = full.bake_full(1.0)
         full_s = time.perf_counter() - t0
+        # the fastest exact rebake of the same visibility: the sweep over the whole moved state as one
+        # mesh (for `rigid`, the scene's own full bake traces the rays between objects on the grid)
+        wv = np.concatenate([o.world_vertices(1.0) for o in scene.objects])
+        wf = np.concatenate([o.faces + b for o, b in zip(scene.objects, np.cumsum([0] + [o.n_vertices for o in scene.objects]))])
+        wn = np.concatenate([o.local_normals(1.0) @ o.transform(1.0)[:3, :3].T for o in scene.objects])
+        t0 = time.perf_counter()
+        trace_sweep(wv, wf, wn, x, progress=False)
+        sweep_s = time.perf_counter() - t0
         if motion == "bulge":
             moved_tris = int(step.counters["triangles_moved"])
         # the rays of the receivers that moved, which the update retraces whatever else it skips (the
@@ -168,7 +177,7 @@ def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend:
         row = {"mesh": mesh.name, "backend": backend, "motion": motion, "fraction": f, "faces": mesh.n_faces,
                "triangles_moved": moved_tris,
                "moved_fraction": moved_tris / mesh.n_faces, "step_ms": 1e3 * step.seconds,
-               "full_ms": 1e3 * full_s, "step_rays": step.rays_traced, "full_rays": rf.rays_traced,
+               "full_ms": 1e3 * full_s, "sweep_ms": 1e3 * sweep_s, "cost_ratio_sweep_ms": step.seconds / sweep_s, "step_rays": step.rays_traced, "full_rays": rf.rays_traced,
                "rays_skipped_clean": int(step.counters["rays_skipped_clean"]),
                "dirty_cells": int(step.counters["dirty_cells"]),
                "cost_ratio_ms": step.seconds / full_s, "cost_ratio_rays": step.rays_traced / max(1, rf.rays_traced),
@@ -177,17 +186,20 @@ def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend:
         rows.append(row)
         log(f"  {mesh.name} ({backend}, {motion}) moved {row['moved_fraction']:.1%}: step {row['step_ms']:.0f} ms / {row['step_rays']} rays, "
             f"full {row['full_ms']:.0f} ms / {row['full_rays']} rays ({row['cost_ratio_ms']:.1%} of the time), "
+            f"sweep of the whole state {row['sweep_ms']:.0f} ms ({row['cost_ratio_sweep_ms']:.1%}), "
             f"bits equal: {row['bits_equal']}")
     return rows
 
 
 def table(rows) -> str:
-    out = ["| mesh | motion | backend | moved triangles | step ms | full ms | step / full (time) | step rays | full rays | "
-           "step / full (rays) | moved receivers' rays / full | = full |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    out = ["| mesh | motion | backend | moved triangles | step ms | full ms | step / full (time) | sweep ms | step / sweep | "
+           "step rays | full rays | step / full (rays) | moved receivers' rays / full | = full |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         floor = f"{r['floor_ratio_rays']:.1%}" if r.get("motion", "bulge") == "bulge" and "floor_ratio_rays" in r else "-"
         out.append(f"| {r['mesh']} | {r.get('motion', 'bulge')} | {r.get('backend', 'cpu')} | {r['triangles_moved']} "
                    f"({r['moved_fraction']:.1%}) | {r['step_ms']:.0f} | "
-                   f"{r['full_ms']:.0f} | {r['cost_ratio_ms']:.1%} | {r['step_rays']} | {r['full_rays']} | "
+                   f"{r['full_ms']:.0f} | {r['cost_ratio_ms']:.1%} | {r.get('sweep_ms', float('nan')):.0f} | "
+                   f"{r.get('cost_ratio_sweep_ms', float('nan')):.1%} | {r['step_rays']} | {r['full_rays']} | "
                    f"{r['cost_ratio_rays']:.1%} | {floor} | {r['bits_equal']} |")
     return "\n".join(out)
