@@ -150,3 +150,33 @@ def test_sweep_core_boundary_refuses_bad_input(t21):
     assert np.array_equal(V.unpack_bits(out, len(x)), np.tile(x[:, 2] > 0, (3, 1)))
     assert st["rays_traced"] == 3 * int((x[:, 2] > 0).sum()) and st["triangle_tests"] == 0
 
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_sweep_with_a_mask_equals_the_grid_with_exclude_and_mask(threads):
+    # dynamic scenes' rays between objects: the grid excludes the receiver's own object and traces
+    # only the rays the mask lets through; the sweep gets the other objects' faces and the mask
+    from sdprt import _core, designs
+
+    rng = np.random.default_rng(7)
+    v, f, n = soup(rng, 300)
+    v, f = v.astype(np.float32), f.astype(np.int32)
+    obj = (np.arange(len(f)) % 3).astype(np.int32)
+    x, _ = designs.load(9)
+    W = (len(x) + 31) // 32
+    mask = rng.integers(0, 2**32, size=(len(v), W), dtype=np.uint64).astype(np.uint32)
+    scale = V.offset_scale(v)
+    grid = np.zeros((len(v), W), np.uint32)
+    sg = _core.trace(_core.Grid(v, f, obj, 0.0, 1), v, n, x, grid, 0, len(v), np.inf, scale,
+                     np.full(len(v), 1, np.int32), mask, "grid", threads, None)
+    order = rng.permutation(len(v)).astype(np.int64)
+    sw = _core.Sweep(v, f[obj != 1], v, n, x, np.inf, scale, 0.0, order, threads, mask=mask)
+    ss = sw.run(0, len(x), threads)
+    out = np.zeros_like(grid)
+    sw.bits(out, threads)
+    assert np.array_equal(out, grid)
+    assert not np.any(out & ~mask)  # a ray the mask stops has bit 0
+    for k in ("rays_traced", "rays_skipped_mask", "rays_skipped_hemisphere"):
+        assert ss[k] == sg[k] > 0, k
+    with pytest.raises(ValueError, match="mask: expected shape"):
+        _core.Sweep(v, f, v, n, x, np.inf, scale, 0.0, None, 1, mask=mask[:, :1])
