@@ -105,17 +105,14 @@ def test_incremental_equals_full_under_random_motion(seed):
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_cross_rays_by_sweep_or_grid_give_the_same_bits(seed, monkeypatch):
+def test_cross_rays_by_sweep_or_grid_give_the_same_bits(seed):
     # the cost model picks the sweep or the grid for an object's cross rays from scratch; force
     # each, and both the full bakes and the incremental steps agree bit for bit
-    import sdprt.dynamic as D
-
     x, w = designs.load(7)
     scene = make_scene(seed + 20, max_distance=None if seed % 2 else 1.5)
     runs = {}
-    for way, grid_ns in (("sweep", 1e12), ("grid", 0.0)):
-        monkeypatch.setattr(D, "GRID_RAY_NS", grid_ns)
-        inc = DynamicScene(scene, x, w)
+    for way in ("sweep", "grid"):
+        inc = DynamicScene(scene, x, w, cross=way)
         first = inc.bake_full(0)
         sweeps = first.counters["cross_sweeps"]
         bits = [inc.bits()]
@@ -135,6 +132,8 @@ def test_cross_rays_by_sweep_or_grid_give_the_same_bits(seed, monkeypatch):
     # the same rays, counted the same way
     for k in ("rays_traced_cross", "rays_skipped_hemisphere", "rays_skipped_self_occluded"):
         assert runs["sweep"][2][k] == runs["grid"][2][k], k
+    with pytest.raises(ValueError, match="cross must be"):
+        DynamicScene(scene, x, w, cross="bvh")
 
 
 def test_incremental_equals_full_on_shipped_animated_scenes():

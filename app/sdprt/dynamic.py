@@ -81,8 +81,14 @@ class DynamicScene:
     """Bits of a scene at a time t, computed in full (`bake_full`) or stepped (`step`)."""
 
     def __init__(self, scene, points=None, weights=None, max_distance: float | None = None,
-                 threads: int = 0, backend: str = "cpu"):
+                 threads: int = 0, backend: str = "cpu", cross: str = "auto"):
+        """cross: how rays between objects are traced from scratch on the host: "auto" (the cost
+        model), "grid" or "sweep"; the bits are the same."""
         from . import _core
+
+        if cross not in ("auto", "grid", "sweep"):
+            raise ValueError(f"cross must be 'auto', 'grid' or 'sweep' (got {cross!r})")
+        self.cross = cross
 
         if backend == "auto":
             from .backend_info import status
@@ -157,8 +163,10 @@ class DynamicScene:
     def _cross_by_sweep(self, i: int, rays: int) -> bool:
         """Are object i's `rays` cross rays cheaper traced by a sweep of all its receivers over
         the other objects' triangles than one by one over the world grid? (Host only.)"""
-        if self.backend == "cuda":
+        if self.backend == "cuda" or self.cross == "grid":
             return False
+        if self.cross == "sweep":
+            return True
         st = self.states[i]
         others = len(self._face_object) - self.objects[i].n_faces
         sweep = len(self.points) * others * SWEEP_BIN_NS + _popcount(st.self_bits) * SWEEP_RAY_NS
