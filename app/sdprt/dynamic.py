@@ -8,7 +8,8 @@ the object (a rotated design is again a design), so the light for o is sampled a
     S_o  self-visibility: o's rays against o's own triangles, traced in o's local frame. Rigid
          motion leaves it untouched; deformation retraces only what can have changed.
     C_o  cross-visibility: o's rays (only those with S_o = 1) against every other object's
-         triangles, traced in world space over one spatial hash grid of all objects.
+         triangles, traced in world space over one spatial hash grid of all objects; from
+         scratch, by the sweep over the other objects' triangles where that costs less (`cross`).
 
 A full bake and an incremental step compute S and C with the same arithmetic on the same
 float32 inputs (geometry relative to fixed centres taken at t = 0), so incremental equals full,
