@@ -105,8 +105,21 @@ struct SweepScratch {
 
 HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* faces, int64_t n_faces,
                      const Receivers& in, float cell, int threads) {
-  verts_.assign(vertices, vertices + 3 * n_vertices);
   faces_.assign(faces, faces + 3 * n_faces);
+  // only the vertices the faces use: each node projects them, and their box is its 2D grid's (a
+  // dynamic scene's rays between objects pass all the vertices and the other objects' faces)
+  {
+    std::vector<int32_t> remap(n_vertices, -1);
+    int32_t used = 0;
+    for (int32_t& v : faces_) {
+      if (remap[v] < 0) remap[v] = used++;
+      v = remap[v];
+    }
+    verts_.resize(3 * (size_t)used);
+    for (int64_t v = 0; v < n_vertices; ++v)
+      if (remap[v] >= 0)
+        for (int a = 0; a < 3; ++a) verts_[3 * (size_t)remap[v] + a] = vertices[3 * v + a];
+  }
   tri_.resize(9 * (size_t)n_faces);
   n_recv_ = in.count;
   n_dirs_ = in.n_dirs;
