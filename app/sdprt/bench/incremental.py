@@ -12,6 +12,7 @@ import numpy as np
 
 from .. import designs
 from ..dynamic import DynamicScene
+from ..scene.rotation import axis_angle, rigid
 from ..visibility import trace_sweep
 
 
@@ -78,13 +79,8 @@ class _Piece:
 
 def _turn_and_shift(centre, axis, degrees, shift):
     """The rigid transform: a turn about `axis` through `centre`, then a shift."""
-    from scipy.spatial.transform import Rotation
-
-    R = Rotation.from_rotvec(np.radians(degrees) * axis / np.linalg.norm(axis)).as_matrix()
-    M = np.eye(4)
-    M[:3, :3] = R
-    M[:3, 3] = centre - R @ centre + shift
-    return M
+    R = axis_angle(axis / np.linalg.norm(axis), np.radians(degrees))
+    return rigid(R, centre - R @ centre + shift)
 
 
 def _ground(mesh, n: int = 32):
