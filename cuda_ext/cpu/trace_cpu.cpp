@@ -157,11 +157,17 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
       const int64_t r = in.order ? in.order[i] : i;
       const bool full = moved && moved[r];
       auto skip_receiver = [&]() {  // none of its rays can have changed: count them by rule
+        // (without branching on each ray: most receivers are counted here, every step)
+        const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
+        uint64_t front = 0, open = 0;
         for (int k = 0; k < in.n_dirs; ++k) {
-          if (!in_front(in.nrm + 3 * r, in.dirs + 3 * k)) ++st.rays_skipped_hemisphere;
-          else if (in.mask && !get_bit(in.mask + (size_t)r * W, k)) ++st.rays_skipped_mask;
-          else ++st.rays_skipped_clean;
+          const uint64_t f = in_front(in.nrm + 3 * r, in.dirs + 3 * k);
+          front += f;
+          open += f & (m ? (uint64_t)get_bit(m, k) : 1u);
         }
+        st.rays_skipped_hemisphere += (uint64_t)in.n_dirs - front;
+        st.rays_skipped_mask += front - open;
+        st.rays_skipped_clean += open;
       };
       if (!full && !any_dirty) {
         skip_receiver();
