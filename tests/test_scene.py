@@ -158,6 +158,44 @@ def test_twist_rotates_by_rate_times_height():
     assert np.allclose(v[:, 1], v0[:, 1])
 
 
+def test_twist_and_bend_with_a_start_move_only_what_lies_beyond_it():
+    # twist: below start nothing moves, above it the turn is rate x (height - start)
+    s = loads_scene(_scene_text('subdivisions = 16\n'
+                                'animation = { kind = "twist", axis = "y", center = [0, -0.5, 0], rate = 90.0, start = 0.5 }'))
+    obj = s.object("thing")
+    v0, v = obj.rest_vertices, obj.local_vertices(0.0)
+    h = v0[:, 1] + 0.5
+    below = h <= 0.5 + 1e-12
+    assert below.any() and (~below).any()
+    assert np.array_equal(v[below], v0[below])
+    ang = np.angle(np.exp(1j * (np.arctan2(v0[:, 2], v0[:, 0]) - np.arctan2(v[:, 2], v[:, 0]))))
+    off_axis = np.hypot(v0[:, 0], v0[:, 2]) > 1e-9
+    sel = off_axis & ~below
+    assert np.allclose(ang[sel], np.radians(90.0) * (h[sel] - 0.5))
+    # bend: below start nothing moves; the bent part joins it with the same direction (the top
+    # face turns by the whole angle), and the default length is the extent past start
+    s = loads_scene(_scene_text('subdivisions = 16\n'
+                                'animation = { kind = "bend", axis = "y", direction = "x", angle = 60, start = 0.0 }'))
+    obj = s.object("thing")
+    v0, v = obj.rest_vertices, obj.local_vertices(0.0)
+    below = v0[:, 1] <= 1e-12
+    assert np.array_equal(v[below], v0[below]) and not np.allclose(v[~below], v0[~below])
+    top = v0[:, 1] > 0.5 - 1e-12
+    n = np.cross(v[obj.faces[:, 1]] - v[obj.faces[:, 0]], v[obj.faces[:, 2]] - v[obj.faces[:, 0]])
+    n_top = n[top[obj.faces].all(1)].sum(0)
+    n_top /= np.linalg.norm(n_top)
+    assert math.degrees(math.acos(n_top @ [0, 1, 0])) == pytest.approx(60.0, abs=1e-6)
+    # continuous at start: points just past it move by about their distance past it
+    bend = obj.deformations[0]
+    for eps in (1e-3, 1e-6):
+        p = np.array([[0.5, eps, 0.3], [-0.5, eps, -0.2], [0.0, eps, 0.0]])
+        assert np.abs(bend.apply(p, 0.0) - p).max() < 5 * eps
+    # a start past the mesh's far end is refused, naming the key
+    for kind in ('kind = "twist", rate = 10', 'kind = "bend", direction = "x", angle = 10'):
+        with pytest.raises(ValueError, match="start: is at or past"):
+            loads_scene(_scene_text(f'animation = {{ {kind}, axis = "y", start = 2.0 }}'))
+
+
 def test_sinusoidal_parameter():
     s = loads_scene(_scene_text('animation = { kind = "bend", axis = "y", direction = "x", '
                                 'angle = { from = 0, to = 60, period = 2 } }'))

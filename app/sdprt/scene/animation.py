@@ -31,29 +31,39 @@ def _rotate_about(axis: np.ndarray, v: np.ndarray, theta: np.ndarray) -> np.ndar
 
 @dataclass(frozen=True)
 class Twist:
-    """Rotation about `axis` through `center` by rate(t) degrees per unit of length along the axis."""
+    """Rotation about `axis` through `center` by rate(t) degrees per unit of length along the axis;
+    with `start` (a distance along the axis from center), only what lies beyond it turns, by the
+    rate times its distance past start."""
 
     axis: np.ndarray
     center: np.ndarray
     rate: Param
+    start: float | None = None
 
     def apply(self, p: np.ndarray, t: float) -> np.ndarray:
         k = math.radians(self.rate.at(t))
         v = p - self.center
-        return self.center + _rotate_about(self.axis, v, k * (v @ self.axis))
+        s = v @ self.axis
+        if self.start is not None:
+            s = np.maximum(s - self.start, 0.0)
+        return self.center + _rotate_about(self.axis, v, k * s)
 
 
 @dataclass(frozen=True)
 class Bend:
     """Bend the `axis` line through `center` into a circular arc curving toward `direction`,
     angle(t) degrees over `length` (Barr 1984, with the arc's curvature k = angle / length).
-    Points keep their distance to the arc; k -> 0 is the identity, continuously."""
+    Points keep their distance to the arc; k -> 0 is the identity, continuously. With `start`
+    (a distance along the axis from center) only what lies beyond it bends, as a neck turns a
+    head: the arc leaves the straight part there with the same direction, and what lies before it
+    does not move (nor, then, cost an incremental update anything)."""
 
     axis: np.ndarray
     direction: np.ndarray
     center: np.ndarray
     angle: Param
     length: float
+    start: float | None = None
 
     def apply(self, p: np.ndarray, t: float) -> np.ndarray:
         k = math.radians(self.angle.at(t)) / self.length
@@ -61,11 +71,16 @@ class Bend:
         s = v @ self.axis
         d = v @ self.direction
         rest = v - np.outer(s, self.axis) - np.outer(d, self.direction)
-        theta = k * s
+        if self.start is None:
+            s0, bent, straight = 0.0, s, 0.0
+        else:
+            s0 = self.start
+            bent, straight = np.maximum(s - s0, 0.0), np.minimum(s - s0, 0.0)
+        theta = k * bent
         # sin(theta)/k and (1 - cos(theta))/k written so that k = 0 needs no special case
-        sin_over_k = s * np.sinc(theta / math.pi)
-        one_minus_cos_over_k = s * np.sin(theta / 2) * np.sinc(theta / (2 * math.pi))
-        along = sin_over_k - d * np.sin(theta)
+        sin_over_k = bent * np.sinc(theta / math.pi)
+        one_minus_cos_over_k = bent * np.sin(theta / 2) * np.sinc(theta / (2 * math.pi))
+        along = s0 + straight + sin_over_k - d * np.sin(theta)
         across = one_minus_cos_over_k + d * np.cos(theta)
         return self.center + rest + np.outer(along, self.axis) + np.outer(across, self.direction)
 
@@ -137,6 +152,16 @@ class Path:
         return self.positions.at(t), R
 
 
+def _start(tab: Table, s: np.ndarray) -> float | None:
+    """The optional `start` of a twist or bend: where along its axis (from its center) the
+    deformation begins; s are the rest mesh's coordinates along that axis."""
+    start = tab.number("start", None)
+    if start is not None and not start < float(s.max()):
+        raise tab.error("start", f"is at or past the mesh's far end along the axis ({float(s.max()):.6g} from "
+                                 "center): nothing would move")
+    return start
+
+
 def read_animation(tab: Table, rest: np.ndarray):
     """One animation table; `rest` (V, 3) local rest vertices give data-dependent defaults."""
     kind = tab.string("kind", choices=KINDS)
@@ -160,8 +185,9 @@ def read_animation(tab: Table, rest: np.ndarray):
             rotations = Keyframes(positions.times, rot, positions.interpolation, positions.loop)
         a = Path(positions, rotations)
     elif kind == "twist":
-        a = Twist(tab.vector("axis", unit=True, default=[0.0, 1.0, 0.0]),
-                  tab.vector("center", default=list(center_default)), read_param(tab, "rate"))
+        axis = tab.vector("axis", unit=True, default=[0.0, 1.0, 0.0])
+        center = tab.vector("center", default=list(center_default))
+        a = Twist(axis, center, read_param(tab, "rate"), _start(tab, (rest - center) @ axis))
     elif kind == "bend":
         axis = tab.vector("axis", unit=True, default=[0.0, 1.0, 0.0])
         direction = tab.vector("direction", unit=True)
@@ -171,11 +197,12 @@ def read_animation(tab: Table, rest: np.ndarray):
         direction = direction / np.linalg.norm(direction)
         center = tab.vector("center", default=list(center_default))
         s = (rest - center) @ axis
-        extent = float(s.max() - s.min())
+        start = _start(tab, s)
+        extent = float(s.max() - (s.min() if start is None else max(start, s.min())))
         length = tab.number("length", extent, positive=True)
         if not length > 0:
             raise tab.error("length", "the mesh has no extent along the bend axis; give length")
-        a = Bend(axis, direction, center, read_param(tab, "angle"), length)
+        a = Bend(axis, direction, center, read_param(tab, "angle"), length, start)
     else:  # wave
         direction = tab.vector("direction", unit=True, default=[1.0, 0.0, 0.0])
         axis = tab.vector("axis", unit=True, default=[0.0, 1.0, 0.0])
