@@ -370,3 +370,25 @@ def test_benchmark_motions_step_to_the_full_bake(motion):
         assert rep.counters["rays_traced_self"] == 0 and rep.by_object[0]["rays_traced_cross"] > 0
     with pytest.raises(ValueError, match="motion"):
         incremental.run(mesh, fractions=(0.05,), t=7, log=lambda *_: None, motion="wobble")
+
+
+def test_cost_model_sweeps_a_spinning_cow_and_grids_a_small_moon():
+    # the cost model in a step: spot turning on the spot (all its receivers moved, few occluders
+    # around it) has its rays between objects traced by the sweep; the default scene's small moon
+    # (a few hundred receivers, the bunny and ground to bin) by the grid; cross="grid" never sweeps
+    x, w = designs.load(9)
+    spin = load_scene("spin")
+    d = DynamicScene(spin, x, w)
+    d.bake_full(spin.frame_time(0))
+    rep = d.step(spin.frame_time(1))
+    assert rep.counters["cross_sweeps"] == 1
+    spot = [o.name for o in spin.objects].index("spot")
+    assert rep.by_object[spot]["rays_traced_cross"] > 0 and rep.by_object[spot]["rays_skipped_clean"] == 0
+    default = load_scene("default")
+    d = DynamicScene(default, x, w)
+    d.bake_full(default.frame_time(0))
+    rep = d.step(default.frame_time(1))
+    assert rep.counters["cross_sweeps"] == 0 and rep.counters["rays_traced_cross"] > 0
+    g = DynamicScene(spin, x, w, cross="grid")
+    g.bake_full(spin.frame_time(0))
+    assert g.step(spin.frame_time(1)).counters["cross_sweeps"] == 0
