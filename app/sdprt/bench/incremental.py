@@ -84,15 +84,13 @@ def _turn_and_shift(centre, axis, degrees, shift):
 
 
 def _ground(mesh, n: int = 32):
-    """A square plane under the mesh, n x n quads, twice its footprint, facing up (+y)."""
+    """The scene's plane primitive under the mesh, n x n quads, twice its footprint, facing up."""
+    from ..scene.primitives import plane
+
     lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
-    c, half = 0.5 * (lo + hi), float(np.max(hi - lo))
-    g = np.linspace(-half, half, n + 1)
-    X, Z = np.meshgrid(c[0] + g, c[2] + g, indexing="ij")
-    v = np.stack([X.ravel(), np.full(X.size, lo[1] - 1e-3 * half), Z.ravel()], axis=1)
-    i = np.arange((n + 1) * (n + 1)).reshape(n + 1, n + 1)
-    a, b, cc, d = i[:-1, :-1].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel(), i[:-1, 1:].ravel()
-    f = np.concatenate([np.stack([a, d, cc], 1), np.stack([a, cc, b], 1)])
+    size = 2.0 * float(np.max(hi - lo))
+    v, f = plane((size, size), (n, n))
+    v = v + [0.5 * (lo[0] + hi[0]), lo[1] - 5e-4 * size, 0.5 * (lo[2] + hi[2])]
     return _Piece("ground", v, f, np.tile([0.0, 1.0, 0.0], (len(v), 1)))
 
 
