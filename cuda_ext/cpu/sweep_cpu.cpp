@@ -153,10 +153,11 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
     const int W = words_per_vertex(n_dirs_);
     const int64_t rw = (n_recv_ + 31) / 32;
     mask_rows_.assign((size_t)n_dirs_ * rw, 0u);
-    for (int64_t i = 0; i < n_recv_; ++i) {
-      const uint32_t* m = in.mask + (size_t)order_[i] * W;
-      for (int k = 0; k < n_dirs_; ++k)
-        if (get_bit(m, k)) mask_rows_[(size_t)k * rw + (i >> 5)] |= 1u << (i & 31);
+#pragma omp parallel for num_threads(nt) schedule(static)
+    for (int k = 0; k < n_dirs_; ++k) {  // one writer per row
+      uint32_t* row = mask_rows_.data() + (size_t)k * rw;
+      for (int64_t i = 0; i < n_recv_; ++i)
+        row[i >> 5] |= (uint32_t)get_bit(in.mask + (size_t)order_[i] * W, k) << (i & 31);
     }
   }
   // the largest coordinate magnitude, for the part of the padding that follows float precision
