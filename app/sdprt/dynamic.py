@@ -91,17 +91,15 @@ class DynamicScene:
             raise ValueError(f"cross must be 'auto', 'grid' or 'sweep' (got {cross!r})")
         self.cross = cross
 
-        if backend == "auto":
-            from .backend_info import status
-
-            backend = "cuda" if status("cuda")["available"] else "cpu"
-        if backend not in ("cpu", "cuda"):
+        if backend not in ("cpu", "cuda", "auto"):
             raise ValueError(f"dynamic scenes run on the 'cpu' or 'cuda' backend (asked for {backend!r})")
-        if backend == "cuda":
+        if backend != "cpu":
             from .backend_info import status
 
             info = status("cuda")
-            if not info["available"]:
+            if backend == "auto":
+                backend = "cuda" if info["available"] else "cpu"
+            elif not info["available"]:
                 raise RuntimeError(f"backend 'cuda' cannot run here: {info['reason']}")
         # Both backends share the host's hash grid and its in-place update; `cuda` traces and
         # retraces on the device over a mirror of it (cuda_ext/cuda/retrace_cuda.cu).
@@ -155,35 +153,37 @@ class DynamicScene:
         if self.backend == "cuda":
             return self._trace(g, lp, ln, self.points, bits, self._tmax_local(i), offset_scale(lp), None, None,
                                self.orders[i])
-        sw = self._core.Sweep(lp, self.local_faces[i], lp, ln, self.points, self._tmax_local(i), offset_scale(lp),
-                              0.0, self.orders[i], self.threads)
-        s = sw.run(0, len(self.points), self.threads)
+        return self._sweep(lp, self.local_faces[i], lp, ln, self.points, self._tmax_local(i), self.orders[i], bits)
+
+    def _sweep(self, vertices, faces, pos, nrm, dirs, tmax, order, bits, mask=None) -> dict:
+        """All nodes of one sweep (host): `bits` of the receivers pos, nrm against `faces`."""
+        sw = self._core.Sweep(vertices, faces, pos, nrm, dirs, tmax, offset_scale(pos), 0.0, order, self.threads,
+                              mask=mask)
+        s = sw.run(0, len(dirs), self.threads)
         sw.bits(bits, self.threads)
         return s
 
-    def _cross_by_sweep(self, i: int, rays: int) -> bool:
-        """Are object i's `rays` cross rays cheaper traced by a sweep of all its receivers over
-        the other objects' triangles than one by one over the world grid? (Host only.)"""
+    def _cross_by_sweep(self, i: int, moved: np.ndarray | None = None) -> bool:
+        """Are object i's cross rays (those of its `moved` receivers; all, when None) cheaper
+        traced by a sweep of all its receivers over the other objects' triangles than one by one
+        over the world grid? (Host only.)"""
         if self.backend == "cuda" or self.cross == "grid":
             return False
         if self.cross == "sweep":
             return True
         st = self.states[i]
+        open_rays = _popcount(st.self_bits)  # the grid traces the rays self-visibility leaves open
+        rays = open_rays if moved is None else _popcount(st.self_bits[moved])
         others = len(self._face_object) - self.objects[i].n_faces
-        sweep = len(self.points) * others * SWEEP_BIN_NS + _popcount(st.self_bits) * SWEEP_RAY_NS
-        return sweep < rays * GRID_RAY_NS
+        return len(self.points) * others * SWEEP_BIN_NS + open_rays * SWEEP_RAY_NS < rays * GRID_RAY_NS
 
     def _cross_sweep(self, i: int, allpos: np.ndarray) -> dict:
         """Object i's cross-visibility from scratch by the sweep: its receivers, the rays its
         self-visibility leaves open, against the other objects' triangles (the grid's exclude,
         as a choice of faces). The same bits as the world grid's trace."""
         st = self.states[i]
-        sw = self._core.Sweep(allpos, self._faces_world[self._face_object != i], st.world_pos, st.world_nrm,
-                              self.directions(i), self._tmax_world(), offset_scale(st.world_pos), 0.0,
-                              self.orders[i], self.threads, mask=st.self_bits)
-        s = sw.run(0, len(self.points), self.threads)
-        sw.bits(st.cross_bits, self.threads)
-        return s
+        return self._sweep(allpos, self._faces_world[self._face_object != i], st.world_pos, st.world_nrm,
+                           self.directions(i), self._tmax_world(), self.orders[i], st.cross_bits, mask=st.self_bits)
 
     def _retrace(self, g, pos, nrm, dirs, bits, moved, tmax, scale, exclude, mask, order):
         m = np.ascontiguousarray(moved, dtype=np.uint8)
@@ -240,7 +240,7 @@ class DynamicScene:
             self.world_grid = core.Grid(allpos, self._faces_world, self._face_object, 0.0, self.threads)
             for i, st in enumerate(self.states):
                 st.cross_bits = np.zeros_like(st.self_bits)
-                if self._cross_by_sweep(i, _popcount(st.self_bits)):
+                if self._cross_by_sweep(i):
                     s = self._cross_sweep(i, allpos)
                     counters["cross_sweeps"] += 1
                 else:
@@ -312,7 +312,7 @@ class DynamicScene:
                     counters["rays_skipped_static"] += o.n_vertices * len(self.points)
                     per[i]["rays_skipped_static"] += o.n_vertices * len(self.points)
                     continue
-                if moved.mean() > REBAKE_FRACTION and self._cross_by_sweep(i, _popcount(st.self_bits[moved])):
+                if moved.mean() > REBAKE_FRACTION and self._cross_by_sweep(i, moved):
                     # most of its receivers moved (a rigid motion moves them all): their cross rays
                     # from scratch, by the sweep, when that costs less than retracing them
                     s = self._cross_sweep(i, allpos)
