@@ -92,9 +92,20 @@ Receivers check_receivers(const In<float, 3>& pos, const In<double, 3>& nrm, con
   return in;
 }
 
+using Mask = nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
+
+// The mask, when given: R x W bits, the shape of the receivers' bits.
+void attach_mask(Receivers& in, const std::optional<Mask>& mask) {
+  if (!mask) return;
+  const int W = words_per_vertex(in.n_dirs);
+  if ((int64_t)mask->shape(0) != in.count || (int)mask->shape(1) != W)
+    throw std::invalid_argument("mask: expected shape (" + std::to_string(in.count) + ", " + std::to_string(W) + ")");
+  in.mask = mask->data();
+}
+
 Receivers receivers(const In<float, 3>& pos, const In<double, 3>& nrm, const In<double, 3>& dirs, float tmax,
                     float scale, const std::optional<In1<int32_t>>& exclude,
-                    const std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>>& mask,
+                    const std::optional<Mask>& mask,
                     const Bits& bits, int64_t r0, int64_t r1, const std::optional<In1<int64_t>>& order) {
   Receivers in = check_receivers(pos, nrm, dirs, tmax, scale, order);
   const int W = words_per_vertex(in.n_dirs);
@@ -105,11 +116,7 @@ Receivers receivers(const In<float, 3>& pos, const In<double, 3>& nrm, const In<
     if ((int64_t)exclude->shape(0) != in.count) throw std::invalid_argument("exclude: expected one per receiver");
     in.exclude = exclude->data();
   }
-  if (mask) {
-    if ((int64_t)mask->shape(0) != in.count || (int)mask->shape(1) != W)
-      throw std::invalid_argument("mask: expected the shape of bits");
-    in.mask = mask->data();
-  }
+  attach_mask(in, mask);
   return in;
 }
 
@@ -155,7 +162,7 @@ NB_MODULE(_core, m) {
   m.def("trace",
         [](const HostGrid& g, In<float, 3> pos, In<double, 3> nrm, In<double, 3> dirs, Bits bits,
            int64_t r0, int64_t r1, float tmax, float scale, std::optional<In1<int32_t>> exclude,
-           std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>> mask,
+           std::optional<Mask> mask,
            std::string method, int threads, std::optional<In1<int64_t>> order) {
           Receivers in = receivers(pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
           Method me;
@@ -177,7 +184,7 @@ NB_MODULE(_core, m) {
         [](const HostGrid& g, In<float, 3> pos, In<double, 3> nrm, In<double, 3> dirs, Bits bits,
            In1<uint8_t> moved, int64_t r0, int64_t r1, float tmax, float scale,
            std::optional<In1<int32_t>> exclude,
-           std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>> mask, int threads,
+           std::optional<Mask> mask, int threads,
            std::optional<In1<int64_t>> order) {
           Receivers in = receivers(pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
           if ((int64_t)moved.shape(0) != in.count) throw std::invalid_argument("moved: expected one flag per receiver");
@@ -198,17 +205,12 @@ NB_MODULE(_core, m) {
            [](HostSweep* self, In<float, 3> vertices, In<int32_t, 3> faces, In<float, 3> pos, In<double, 3> nrm,
               In<double, 3> dirs, float tmax, float scale, float cell_size, std::optional<In1<int64_t>> order,
               int threads,
-              std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>> mask) {
+              std::optional<Mask> mask) {
              require_mesh(vertices, faces);
              if (faces.shape(0) >= (1ull << 32)) throw std::invalid_argument("faces: at most 2^32 - 1 triangles");
              if (!std::isfinite(cell_size) || cell_size < 0) throw std::invalid_argument("cell_size must be finite and >= 0");
              Receivers in = check_receivers(pos, nrm, dirs, tmax, scale, order);
-             if (mask) {
-               if ((int64_t)mask->shape(0) != in.count || (int)mask->shape(1) != words_per_vertex(in.n_dirs))
-                 throw std::invalid_argument("mask: expected shape (" + std::to_string(in.count) + ", " +
-                                             std::to_string(words_per_vertex(in.n_dirs)) + ")");
-               in.mask = mask->data();
-             }
+             attach_mask(in, mask);
              new (self) HostSweep(vertices.data(), (int64_t)vertices.shape(0), faces.data(), (int64_t)faces.shape(0),
                                   in, cell_size, threads);
            },
@@ -241,7 +243,7 @@ NB_MODULE(_core, m) {
         [](const HostGrid& g, In<float, 3> pos, In<double, 3> nrm, In<double, 3> dirs, Bits bits,
            std::optional<In1<uint8_t>> moved, int64_t r0, int64_t r1, float tmax, float scale,
            std::optional<In1<int32_t>> exclude,
-           std::optional<nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>> mask,
+           std::optional<Mask> mask,
            std::optional<In1<int64_t>> order) {
           Receivers in = receivers(pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
           if (moved && (int64_t)moved->shape(0) != in.count) throw std::invalid_argument("moved: expected one flag per receiver");
