@@ -148,14 +148,15 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
     for (int a = 0; a < 3; ++a) nrm_[3 * i + a] = in.nrm[3 * r + a];
   }
   dirs_.assign(in.dirs, in.dirs + 3 * n_dirs_);
+  row_words_ = (n_recv_ + 31) / 32;
+  rows_.assign((size_t)n_dirs_ * row_words_, 0u);
   // the mask, node-major and in processing order like the rows: a node reads one row of it
   if (in.mask) {
     const int W = words_per_vertex(n_dirs_);
-    const int64_t rw = (n_recv_ + 31) / 32;
-    mask_rows_.assign((size_t)n_dirs_ * rw, 0u);
+    mask_rows_.assign((size_t)n_dirs_ * row_words_, 0u);
 #pragma omp parallel for num_threads(nt) schedule(static)
     for (int k = 0; k < n_dirs_; ++k) {  // one writer per row
-      uint32_t* row = mask_rows_.data() + (size_t)k * rw;
+      uint32_t* row = mask_rows_.data() + (size_t)k * row_words_;
       for (int64_t i = 0; i < n_recv_; ++i)
         row[i >> 5] |= (uint32_t)get_bit(in.mask + (size_t)order_[i] * W, k) << (i & 31);
     }
@@ -190,8 +191,6 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
       d[4 * i + 3] = t;
     }
   }
-  row_words_ = (n_recv_ + 31) / 32;
-  rows_.assign((size_t)n_dirs_ * row_words_, 0u);
 }
 
 TraceStats HostSweep::run(int k0, int k1, int threads) {
