@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .backend_info import NAMES
 from .cli import UserError
 
 NO_DISPLAY = ("no display to open a window on (DISPLAY / WAYLAND_DISPLAY unset or unusable); "
@@ -107,7 +108,8 @@ def _open_window(size, title):
     return win
 
 
-BACKEND_CHOICES = ("sweep", "cpu", "brute", "cuda", "gl-depth", "auto")
+# the default first, then the others of backend_info
+BACKEND_CHOICES = ("sweep", *(n for n in NAMES if n != "sweep"), "auto")
 
 
 class Viewer:
