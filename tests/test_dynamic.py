@@ -222,6 +222,34 @@ def test_object_moving_where_no_rays_reach_costs_no_cross_rays():
     assert rep.counters["dirty_cells"] > 0
 
 
+def test_open_rays_of_still_receivers_meet_only_the_moved_triangles():
+    # a ball slides low over a still sheet: the sheet's open rays through the ball's cells are
+    # tested against the ball's triangles alone, those it blocked before are traced in full (the
+    # ball may have left them), and every step still equals a full bake
+    x, w = designs.load(9)
+    sheet = trimesh.creation.box((3, 0.05, 3)).subdivide().subdivide().subdivide()
+    ball = trimesh.creation.icosphere(2, radius=0.25)
+
+    def sliding(t):
+        M = np.eye(4)
+        M[:3, 3] = [-0.9 + 0.35 * t, 0.4, 0.1 * t]
+        return np.asarray(ball.vertices, float), M
+
+    still = np.asarray(sheet.vertices, float)
+    scene = Scripted([ScriptedObject("sheet", sheet, lambda t: (still, np.eye(4))),
+                      ScriptedObject("ball", ball, sliding)])
+    d = DynamicScene(scene, x, w, cross="grid")
+    d.bake_full(0)
+    for t in range(1, 5):
+        rep = d.step(t)
+        s = rep.by_object[0]
+        assert 0 < s["rays_traced_moved_only"] < s["rays_traced_cross"], (t, s)
+        assert rep.by_object[1]["rays_traced_moved_only"] == 0  # the ball's receivers all moved
+        full = DynamicScene(scene, x, w)
+        full.bake_full(t)
+        assert np.array_equal(d.bits(), full.bits()), f"step {t}"
+
+
 def test_max_distance_limits_what_a_move_touches():
     x, w = designs.load(9)
     ground = trimesh.creation.box((4, 0.05, 4)).subdivide().subdivide().subdivide()

@@ -27,7 +27,8 @@ import numpy as np
 
 from .visibility import faces_in_z_order, morton_order, offset_scale, unit_exponent, words_per_vertex
 
-COUNTERS = ("rays_traced_self", "rays_traced_cross", "rays_skipped_hemisphere", "rays_skipped_self_occluded",
+COUNTERS = ("rays_traced_self", "rays_traced_cross", "rays_traced_moved_only", "rays_skipped_hemisphere",
+            "rays_skipped_self_occluded",
             "rays_skipped_clean", "rays_skipped_static", "triangles_moved", "dirty_cells", "words_changed",
             "full_rebakes", "cross_sweeps")
 
@@ -52,6 +53,9 @@ def _add(total: dict, s: dict, kind: str, per_object: dict | None = None) -> Non
         d["rays_skipped_hemisphere"] += s["rays_skipped_hemisphere"]
         d["rays_skipped_self_occluded"] += s["rays_skipped_mask"]
         d["rays_skipped_clean"] += s["rays_skipped_clean"]
+        # of the rays traced: those that were open, from receivers that stayed, traced against
+        # the moved triangles alone (cuda_ext/include/sdprt/trace.h, open_ray_vs_moved)
+        d["rays_traced_moved_only"] += s.get("rays_moved_only", 0)
 
 
 @dataclass

@@ -53,6 +53,7 @@ nb::dict stats_dict(const TraceStats& s) {
   d["rays_skipped_hemisphere"] = s.rays_skipped_hemisphere;
   d["rays_skipped_mask"] = s.rays_skipped_mask;
   d["rays_skipped_clean"] = s.rays_skipped_clean;
+  d["rays_moved_only"] = s.rays_moved_only;
   d["triangle_tests"] = s.tri_tests;
   d["cells_visited"] = s.cells_visited;
   d["words_changed"] = s.words_changed;

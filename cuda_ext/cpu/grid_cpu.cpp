@@ -382,6 +382,10 @@ GridArrays HostGrid::arrays() const {
   a.n_dist = dist_.size();
   a.dirty_keys = dirty_table_.data();
   a.n_dirty_slots = dirty_table_.size();
+  a.dirty_start = dirty_start_.data();
+  a.dirty_count = dirty_count_.data();
+  a.dirty_pool = dirty_pool_.data();
+  a.n_dirty_pool = dirty_pool_.size();
   a.dirty_dist = dirty_dist_.empty() ? nullptr : dirty_dist_.data();
   a.n_dirty_dist = dirty_dist_.size();
   return a;
@@ -392,7 +396,9 @@ GridView HostGrid::dirty_view() const {
   for (int a = 0; a < 3; ++a) g.lo[a] = dlo_[a], g.hi[a] = dhi_[a];
   g.keys = dirty_table_.data();
   g.mask = dirty_mask_;
-  g.start = g.count = g.tri_index = nullptr;
+  g.start = dirty_start_.data();
+  g.count = dirty_count_.data();
+  g.tri_index = dirty_pool_.data();
   g.dist = dirty_dist_.empty() ? nullptr : dirty_dist_.data();
   for (int a = 0; a < 3; ++a) g.odims[a] = ddims_[a], g.olo[a] = dolo_[a];
   return g;
@@ -403,6 +409,9 @@ void HostGrid::clear_dirty() {
   dirty_dist_.clear();
   for (int a = 0; a < 3; ++a) ddims_[a] = 0, dolo_[a] = 0;
   dirty_table_.assign(16, kEmptyKey);
+  dirty_start_.assign(16, 0u);
+  dirty_count_.assign(16, 0u);
+  dirty_pool_.clear();
   dirty_mask_ = 15;
   for (int a = 0; a < 3; ++a) dlo_[a] = 0, dhi_[a] = -1;
 }
@@ -623,6 +632,12 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   // the dirty set as a small hash set with its bounding box
   dirty_mask_ = (uint32_t)(next_pow2(2 * nd + 1) - 1);
   dirty_table_.assign((size_t)dirty_mask_ + 1, kEmptyKey);
+  dirty_start_.assign((size_t)dirty_mask_ + 1, 0u);
+  dirty_count_.assign((size_t)dirty_mask_ + 1, 0u);
+  // with, per cell, the moved triangles that entered it (ins is sorted by cell): an open ray of a
+  // receiver that stayed can only be blocked now by one of these (trace.h, open_ray_vs_moved)
+  dirty_pool_.resize(ins.size());
+  for (size_t j = 0; j < ins.size(); ++j) dirty_pool_[j] = ins[j].tri;
   for (int a = 0; a < 3; ++a) dlo_[a] = INT32_MAX, dhi_[a] = INT32_MIN;
   for (size_t c = 0; c < nd; ++c) {
     int xyz[3];
@@ -630,6 +645,8 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     uint32_t h = cell_hash(xyz[0], xyz[1], xyz[2]) & dirty_mask_;
     while (dirty_table_[h] != kEmptyKey) h = (h + 1) & dirty_mask_;
     dirty_table_[h] = dirty_keys_[c];
+    dirty_start_[h] = (uint32_t)ib[c];
+    dirty_count_[h] = (uint32_t)(ib[c + 1] - ib[c]);
     for (int a = 0; a < 3; ++a) dlo_[a] = std::min(dlo_[a], xyz[a]), dhi_[a] = std::max(dhi_[a], xyz[a]);
   }
   build_dirty_distance(threads);

@@ -25,7 +25,10 @@ struct GridArrays {
   const float* tri; size_t n_tri_floats;
   const int32_t* tri_object; size_t n_objects;
   const uint8_t* dist; size_t n_dist;
-  const uint64_t* dirty_keys; size_t n_dirty_slots;
+  const uint64_t* dirty_keys; size_t n_dirty_slots;  // dirty_start and dirty_count have n_dirty_slots too
+  const uint32_t* dirty_start;
+  const uint32_t* dirty_count;
+  const uint32_t* dirty_pool; size_t n_dirty_pool;
   const uint8_t* dirty_dist; size_t n_dirty_dist;
 };
 
@@ -43,8 +46,9 @@ class HostGrid {
   GridView view() const;
   GridArrays arrays() const;
 
-  // The cells touched by the last update, sorted, as a view whose table holds only them; the box
-  // of the view is their bounding box.
+  // The cells touched by the last update, sorted, as a view whose table holds only them, each
+  // listing the moved triangles now in it (a cell they only left lists none); the box of the view
+  // is their bounding box.
   GridView dirty_view() const;
   bool has_dirty() const { return !dirty_keys_.empty(); }
   const std::vector<uint64_t>& dirty_keys() const { return dirty_keys_; }
@@ -98,6 +102,7 @@ class HostGrid {
   std::vector<uint8_t> dirty_dist_;
   int dolo_[3] = {0, 0, 0}, ddims_[3] = {0, 0, 0};
   std::vector<uint64_t> dirty_table_;
+  std::vector<uint32_t> dirty_start_, dirty_count_, dirty_pool_;  // per slot of dirty_table_
   uint32_t dirty_mask_ = 0;
   int dlo_[3] = {0, 0, 0}, dhi_[3] = {-1, -1, -1};
 

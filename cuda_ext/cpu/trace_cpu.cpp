@@ -14,6 +14,7 @@ void TraceStats::add(const TraceStats& o) {
   rays_skipped_hemisphere += o.rays_skipped_hemisphere;
   rays_skipped_mask += o.rays_skipped_mask;
   rays_skipped_clean += o.rays_skipped_clean;
+  rays_moved_only += o.rays_moved_only;
   tri_tests += o.tri_tests;
   cells_visited += o.cells_visited;
   words_changed += o.words_changed;
@@ -194,9 +195,26 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
         for (int k = 32 * w; k < k1; ++k) {
           if (!in_front(n, in.dirs + 3 * k)) { ++st.rays_skipped_hemisphere; continue; }
           if (m && !get_bit(m, k)) { ++st.rays_skipped_mask; word &= ~bit_mask(k); continue; }
-          if (!full && (!cone_may_reach(cone, in.dirs + 3 * k) || !crosses_cells(dirty, o, dirf[k], in.tmax))) {
-            ++st.rays_skipped_clean;
-            continue;
+          if (!full) {
+            if (!cone_may_reach(cone, in.dirs + 3 * k)) {
+              ++st.rays_skipped_clean;
+              continue;
+            }
+            if (old & bit_mask(k)) {  // open before: only a moved triangle can block it now
+              const int h = open_ray_vs_moved(dirty, o, dirf[k], in.tmax, ex, cnt);
+              if (h < 0) {
+                ++st.rays_skipped_clean;
+                continue;
+              }
+              ++st.rays_traced;
+              ++st.rays_moved_only;
+              if (h) word &= ~bit_mask(k);
+              continue;
+            }
+            if (!crosses_cells(dirty, o, dirf[k], in.tmax)) {
+              ++st.rays_skipped_clean;
+              continue;
+            }
           }
           ++st.rays_traced;
           const RayPre ray = make_ray(o, dirf[k], in.tmax);

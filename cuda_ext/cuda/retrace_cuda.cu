@@ -1,7 +1,8 @@
 // The incremental trace of a dynamic scene on the device (cuda_api.h says what it promises). One
 // warp per (receiver, word), as in trace_cuda.cu; each lane decides its ray by the rules of
 // retrace_host (trace_cpu.cpp) with the same shared code: dirty_sphere, dirty_out_of_reach,
-// make_cone_filter, crosses_cells over the dirty set, occluded_grid over the whole grid.
+// make_cone_filter, open_ray_vs_moved and crosses_cells over the dirty set, occluded_grid over the
+// whole grid.
 #include <cuda_runtime.h>
 
 #include <algorithm>
@@ -22,7 +23,7 @@ namespace {
 // The host grid's arrays on the device, and the two views of them.
 struct DeviceGridMirror {
   DeviceBuffer<uint64_t> keys, dirty_keys;
-  DeviceBuffer<uint32_t> start, count, pool;
+  DeviceBuffer<uint32_t> start, count, pool, dirty_start, dirty_count, dirty_pool;
   DeviceBuffer<float> tri;
   DeviceBuffer<int32_t> objects;
   DeviceBuffer<uint8_t> dist, dirty_dist;
@@ -38,6 +39,9 @@ struct DeviceGridMirror {
     if (a.tri_object) objects.upload(a.tri_object, a.n_objects);
     if (a.dist) dist.upload(a.dist, a.n_dist);
     dirty_keys.upload(a.dirty_keys, a.n_dirty_slots);
+    dirty_start.upload(a.dirty_start, a.n_dirty_slots);
+    dirty_count.upload(a.dirty_count, a.n_dirty_slots);
+    if (a.n_dirty_pool) dirty_pool.upload(a.dirty_pool, a.n_dirty_pool);
     if (a.dirty_dist) dirty_dist.upload(a.dirty_dist, a.n_dirty_dist);
     g = h.view();
     g.keys = keys.p;
@@ -49,13 +53,16 @@ struct DeviceGridMirror {
     g.dist = a.dist ? dist.p : nullptr;
     dirty = h.dirty_view();
     dirty.keys = dirty_keys.p;
+    dirty.start = dirty_start.p;
+    dirty.count = dirty_count.p;
+    dirty.tri_index = a.n_dirty_pool ? dirty_pool.p : nullptr;
     dirty.tri = tri.p;
     dirty.tri_object = g.tri_object;
     dirty.dist = a.dirty_dist ? dirty_dist.p : nullptr;
   }
 };
 
-enum Counter { kTraced, kHemisphere, kMask, kClean, kChanged, kCounters };
+enum Counter { kTraced, kHemisphere, kMask, kClean, kChanged, kMovedOnly, kCounters };
 
 struct RetraceArgs {
   GridView g, dirty;
@@ -106,18 +113,26 @@ __global__ void retrace_words(RetraceArgs a) {
       bit = false;
     } else {
       const V3 d{(float)x[0], (float)x[1], (float)x[2]};
-      if (!full && (!cone_may_reach(make_cone_filter(o, a.sphere.c, a.sphere.r), x) ||
-                    !crosses_cells(a.dirty, o, d, a.tmax))) {
+      const int ex = a.exclude ? a.exclude[r] : -1;
+      if (!full && !cone_may_reach(make_cone_filter(o, a.sphere.c, a.sphere.r), x)) {
+        kind = kClean;
+      } else if (!full && bit) {  // open before: only a moved triangle can block it now
+        TraceCounters cnt;
+        const int h = open_ray_vs_moved(a.dirty, o, d, a.tmax, ex, cnt);
+        kind = h < 0 ? kClean : kMovedOnly;
+        bit = h <= 0;
+      } else if (!full && !crosses_cells(a.dirty, o, d, a.tmax)) {
         kind = kClean;
       } else {
         kind = kTraced;
         TraceCounters cnt;
-        bit = !occluded_grid(a.g, o, d, a.tmax, a.exclude ? a.exclude[r] : -1, cnt);
+        bit = !occluded_grid(a.g, o, d, a.tmax, ex, cnt);
       }
     }
   }
   const uint32_t word = __ballot_sync(0xffffffffu, bit);
-  const uint32_t traced = __ballot_sync(0xffffffffu, kind == kTraced);
+  const uint32_t traced = __ballot_sync(0xffffffffu, kind == kTraced || kind == kMovedOnly);
+  const uint32_t moved_only = __ballot_sync(0xffffffffu, kind == kMovedOnly);
   const uint32_t hemi = __ballot_sync(0xffffffffu, kind == kHemisphere);
   const uint32_t masked = __ballot_sync(0xffffffffu, kind == kMask);
   const uint32_t clean = __ballot_sync(0xffffffffu, kind == kClean);
@@ -126,6 +141,7 @@ __global__ void retrace_words(RetraceArgs a) {
     atomicAdd(&a.counters[kHemisphere], (unsigned long long)__popc(hemi));
     atomicAdd(&a.counters[kMask], (unsigned long long)__popc(masked));
     atomicAdd(&a.counters[kClean], (unsigned long long)__popc(clean));
+    atomicAdd(&a.counters[kMovedOnly], (unsigned long long)__popc(moved_only));
     if (word != old) {
       a.bits[word_at] = word;
       const unsigned long long j = atomicAdd(&a.counters[kChanged], 1ull);
@@ -203,6 +219,7 @@ TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t
   st.rays_skipped_hemisphere = cnt[kHemisphere];
   st.rays_skipped_mask = cnt[kMask];
   st.rays_skipped_clean = cnt[kClean];
+  st.rays_moved_only = cnt[kMovedOnly];
   st.words_changed = cnt[kChanged];
   // only the changed words come back
   const int64_t nc = (int64_t)cnt[kChanged];

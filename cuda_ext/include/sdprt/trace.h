@@ -135,6 +135,49 @@ SDPRT_HD bool crosses_cells(const GridView& d, V3 org, V3 dir, float tmax) {
   }
 }
 
+// A ray that was open before an update, from a receiver that did not move: no triangle that
+// stayed blocked it then, and none does now (the same floats, the same test), so it is blocked now
+// exactly when a moved triangle blocks it. The dirty view lists, per dirty cell, the moved
+// triangles now in it; a moved triangle is hit only inside a cell of its own range, which the
+// update made dirty. Returns -1 when the ray crosses no dirty cell (clean), else whether a moved
+// triangle blocks it.
+SDPRT_HD int open_ray_vs_moved(const GridView& d, V3 org, V3 dir, float tmax, int exclude, TraceCounters& cnt) {
+  if (d.hi[0] < d.lo[0]) return -1;
+  DdaState s = dda_begin(d, d.lo, d.hi, org, dir, tmax);
+  if (!s.alive) return -1;
+  const float cell_t = d.cell / max_(max_(absf(dir.x), absf(dir.y)), absf(dir.z));
+  bool crossed = false, ready = false;
+  RayPre r;
+  Mailbox mb;
+  for (;;) {
+    const int e = empty_distance(d, s.c[0], s.c[1], s.c[2]);
+    if (e == 0) {
+      const int64_t slot = find_slot(d.keys, d.mask, s.c[0], s.c[1], s.c[2]);
+      if (slot >= 0) {
+        crossed = true;
+        const uint32_t b = d.start[slot], n = d.count[slot];
+        for (uint32_t i = 0; i < n; ++i) {
+          const uint32_t t = d.tri_index[b + i];
+          if (!counts_as_occluder(d.tri_object, t, exclude)) continue;
+          if (mb.seen(t)) { ++cnt.tri_repeats; continue; }
+          mb.put(t);
+          if (!ready) {  // most rays that cross the dirty cells meet no moved triangle's cell
+            r = make_ray(org, dir, tmax);
+            ready = true;
+          }
+          ++cnt.tri_tests;
+          if (hit_any(r, d.tri + 9 * (size_t)t)) return 1;
+        }
+      }
+    } else if (e >= 2) {
+      if (dda_jump(d, s, org, dir, s.t + (float)(e - 1) * cell_t)) continue;
+      break;
+    }
+    if (!dda_step(d, s, org)) break;
+  }
+  return crossed ? 0 : -1;
+}
+
 // The sphere around the dirty cells' box, in world units: what a receiver's rays must reach to
 // have changed. Shared by the host's and the device's incremental trace.
 struct DirtySphere {
