@@ -2,6 +2,11 @@
 
 #include <omp.h>
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#include <xmmintrin.h>
+#endif
+
 #include <sdprt/bits.h>
 #include <sdprt/sweep.h>
 #include <sdprt/trace.h>
@@ -36,6 +41,7 @@ struct Entry {
   uint16_t x0, x1, y0, y1;
 };
 constexpr float kSub = 16.f;
+static_assert(sizeof(Entry) == 16, "boxes4 writes an Entry as four 32-bit lanes");
 constexpr int64_t kMaxCellsAxis = 4095;  // kSub * cells fits 16 bits
 
 // A ray of the node: its receiver (processing order), depth key, cell and place in the cell.
@@ -47,52 +53,113 @@ struct Query {
 };
 
 // A triangle's padded 2D box in cell units (truncating non-negative values is floor, without a
-// libm call) and the cells it covers, for the triangles df[4i..4i+3] = (a, b, c, id), i < n, whose
-// corners' projections P (X, Y in cell units, H) are given.
+// libm call) and the cells it covers, for the triangles i < n of one class of nodes, far side
+// first, whose corners come in that class's permuted coordinates (p[kx], p[ky], p[kz]) as nine
+// arrays (corner-major): read in one stream, without a gather per corner. The projection is
+// sweep_project's, the same floats.
 struct BoxJob {
-  const float* P;
-  const int32_t* df;
+  const float* const* C;  // C[3 j + a]: coordinate a (x, y, z permuted) of corner j, per triangle
+  const int32_t* id;
   int64_t n;
+  float sx, sy, sign, x0, y0, inv;
   float padc;
   int32_t nx, ny;
   Entry* rec;
   int32_t* rect;
+  float* hmin;  // per triangle id, or nullptr (only with max_distance)
 };
 
-inline void box_one(const BoxJob& b, int64_t i) {
-  const int32_t* fc = b.df + 4 * i;
-  const float* A = b.P + 4 * (size_t)fc[0];
-  const float* B = b.P + 4 * (size_t)fc[1];
-  const float* C = b.P + 4 * (size_t)fc[2];
-  const float u0 = max_(0.f, min_(min_(A[0], B[0]), C[0]) - b.padc);
-  const float u1 = max_(0.f, max_(max_(A[0], B[0]), C[0]) + b.padc);
-  const float v0 = max_(0.f, min_(min_(A[1], B[1]), C[1]) - b.padc);
-  const float v1 = max_(0.f, max_(max_(A[1], B[1]), C[1]) + b.padc);
-  Entry& e = b.rec[i];
-  e.hmax = max_(max_(A[2], B[2]), C[2]);
-  e.tri = (uint32_t)fc[3];
-  e.x0 = (uint16_t)(int32_t)min_(65535.f, u0 * kSub);
-  e.x1 = (uint16_t)(int32_t)min_(65535.f, u1 * kSub);
-  e.y0 = (uint16_t)(int32_t)min_(65535.f, v0 * kSub);
-  e.y1 = (uint16_t)(int32_t)min_(65535.f, v1 * kSub);
-  int32_t* rc = b.rect + 4 * i;
-  rc[0] = (int32_t)u0;
-  rc[1] = (int32_t)v0;
-  rc[2] = min_(b.nx - 1, (int32_t)u1);
-  rc[3] = min_(b.ny - 1, (int32_t)v1);
+#if defined(__SSE2__)
+// Four triangles at a time, the same floats as the loop in boxes(): minps and maxps are min_ and
+// max_ exactly (a < b ? a : b, a > b ? a : b), and truncation of these non-negative values is the
+// same cvttps. (The compiler does not vectorize the plain loop: with trapping math it may not turn
+// the selects into minps.) Returns how many triangles it did.
+int64_t boxes4(const BoxJob& b) {
+  const int64_t n4 = b.n & ~int64_t(3);
+  const __m128 sx = _mm_set1_ps(b.sx), sy = _mm_set1_ps(b.sy), sg = _mm_set1_ps(b.sign);
+  const __m128 x0 = _mm_set1_ps(b.x0), y0 = _mm_set1_ps(b.y0), inv = _mm_set1_ps(b.inv);
+  const __m128 pad = _mm_set1_ps(b.padc), zero = _mm_setzero_ps(), sub = _mm_set1_ps(kSub);
+  const __m128 top = _mm_set1_ps(65535.f);
+  const __m128i nx1 = _mm_set1_epi32(b.nx - 1), ny1 = _mm_set1_epi32(b.ny - 1);
+  auto ld = [&](int j, int64_t i) { return _mm_loadu_ps(b.C[j] + i); };
+  auto proj = [&](__m128 u, __m128 z, __m128 s, __m128 o) {
+    return _mm_mul_ps(_mm_sub_ps(_mm_sub_ps(u, _mm_mul_ps(s, z)), o), inv);
+  };
+  auto imin = [](__m128i a, __m128i v) {  // min_(a, v) = a < v ? a : v
+    const __m128i m = _mm_cmplt_epi32(a, v);
+    return _mm_or_si128(_mm_and_si128(m, a), _mm_andnot_si128(m, v));
+  };
+  auto q16 = [&](__m128 u) { return _mm_cvttps_epi32(_mm_min_ps(top, _mm_mul_ps(u, sub))); };
+  for (int64_t i = 0; i < n4; i += 4) {
+    const __m128 az = ld(2, i), bz = ld(5, i), cz = ld(8, i);
+    const __m128 AX = proj(ld(0, i), az, sx, x0), AY = proj(ld(1, i), az, sy, y0);
+    const __m128 BX = proj(ld(3, i), bz, sx, x0), BY = proj(ld(4, i), bz, sy, y0);
+    const __m128 CX = proj(ld(6, i), cz, sx, x0), CY = proj(ld(7, i), cz, sy, y0);
+    const __m128 u0 = _mm_max_ps(zero, _mm_sub_ps(_mm_min_ps(_mm_min_ps(AX, BX), CX), pad));
+    const __m128 u1 = _mm_max_ps(zero, _mm_add_ps(_mm_max_ps(_mm_max_ps(AX, BX), CX), pad));
+    const __m128 v0 = _mm_max_ps(zero, _mm_sub_ps(_mm_min_ps(_mm_min_ps(AY, BY), CY), pad));
+    const __m128 v1 = _mm_max_ps(zero, _mm_add_ps(_mm_max_ps(_mm_max_ps(AY, BY), CY), pad));
+    __m128 e0 = _mm_max_ps(_mm_max_ps(_mm_mul_ps(sg, az), _mm_mul_ps(sg, bz)), _mm_mul_ps(sg, cz));
+    __m128 e1 = _mm_castsi128_ps(_mm_loadu_si128((const __m128i*)(b.id + i)));
+    __m128 e2 = _mm_castsi128_ps(_mm_or_si128(q16(u0), _mm_slli_epi32(q16(u1), 16)));
+    __m128 e3 = _mm_castsi128_ps(_mm_or_si128(q16(v0), _mm_slli_epi32(q16(v1), 16)));
+    _MM_TRANSPOSE4_PS(e0, e1, e2, e3);  // four Entry records: hmax, tri, x0 | x1 << 16, y0 | y1 << 16
+    float* rec = (float*)(b.rec + i);
+    _mm_storeu_ps(rec, e0);
+    _mm_storeu_ps(rec + 4, e1);
+    _mm_storeu_ps(rec + 8, e2);
+    _mm_storeu_ps(rec + 12, e3);
+    __m128 r0 = _mm_castsi128_ps(_mm_cvttps_epi32(u0));
+    __m128 r1 = _mm_castsi128_ps(_mm_cvttps_epi32(v0));
+    __m128 r2 = _mm_castsi128_ps(imin(nx1, _mm_cvttps_epi32(u1)));
+    __m128 r3 = _mm_castsi128_ps(imin(ny1, _mm_cvttps_epi32(v1)));
+    _MM_TRANSPOSE4_PS(r0, r1, r2, r3);
+    float* rc = (float*)(b.rect + 4 * i);
+    _mm_storeu_ps(rc, r0);
+    _mm_storeu_ps(rc + 4, r1);
+    _mm_storeu_ps(rc + 8, r2);
+    _mm_storeu_ps(rc + 12, r3);
+  }
+  return n4;
 }
+#else
+int64_t boxes4(const BoxJob&) { return 0; }
+#endif
 
 void boxes(const BoxJob& b) {
-  // a loop of its own, apart from the counting: ~10% of the binning's time saved here (an AVX2
-  // version, eight triangles at a time, saved a few percent more and was not kept)
-  for (int64_t i = 0; i < b.n; ++i) box_one(b, i);
+  const float* ax = b.C[0]; const float* ay = b.C[1]; const float* az = b.C[2];
+  const float* bx = b.C[3]; const float* by = b.C[4]; const float* bz = b.C[5];
+  const float* cx = b.C[6]; const float* cy = b.C[7]; const float* cz = b.C[8];
+  for (int64_t i = boxes4(b); i < b.n; ++i) {
+    const float AX = ((ax[i] - b.sx * az[i]) - b.x0) * b.inv, AY = ((ay[i] - b.sy * az[i]) - b.y0) * b.inv;
+    const float BX = ((bx[i] - b.sx * bz[i]) - b.x0) * b.inv, BY = ((by[i] - b.sy * bz[i]) - b.y0) * b.inv;
+    const float CX = ((cx[i] - b.sx * cz[i]) - b.x0) * b.inv, CY = ((cy[i] - b.sy * cz[i]) - b.y0) * b.inv;
+    const float u0 = max_(0.f, min_(min_(AX, BX), CX) - b.padc);
+    const float u1 = max_(0.f, max_(max_(AX, BX), CX) + b.padc);
+    const float v0 = max_(0.f, min_(min_(AY, BY), CY) - b.padc);
+    const float v1 = max_(0.f, max_(max_(AY, BY), CY) + b.padc);
+    Entry& e = b.rec[i];
+    e.hmax = max_(max_(b.sign * az[i], b.sign * bz[i]), b.sign * cz[i]);
+    e.tri = (uint32_t)b.id[i];
+    e.x0 = (uint16_t)(int32_t)min_(65535.f, u0 * kSub);
+    e.x1 = (uint16_t)(int32_t)min_(65535.f, u1 * kSub);
+    e.y0 = (uint16_t)(int32_t)min_(65535.f, v0 * kSub);
+    e.y1 = (uint16_t)(int32_t)min_(65535.f, v1 * kSub);
+    int32_t* rc = b.rect + 4 * i;
+    rc[0] = (int32_t)u0;
+    rc[1] = (int32_t)v0;
+    rc[2] = min_(b.nx - 1, (int32_t)u1);
+    rc[3] = min_(b.ny - 1, (int32_t)v1);
+  }
+  if (b.hmin)
+    for (int64_t i = 0; i < b.n; ++i)
+      b.hmin[b.id[i]] = min_(min_(b.sign * az[i], b.sign * bz[i]), b.sign * cz[i]);
 }
 
 }  // namespace
 
 // What one thread reuses from node to node.
 struct SweepScratch {
-  std::vector<float> P;        // per vertex: X, Y, H (and a float of padding)
   std::vector<int64_t> front;  // receivers in front of the node
   std::vector<Query> queries, sorted;  // their rays, and the same in the order of their cells
   std::vector<uint32_t> qstart;
@@ -168,12 +235,17 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
   // of it; the per-node binning grows as the cells shrink.
   cell_ = cell > 0 ? cell : (float)mean_edge_length(tri_.data(), n_faces);
   if (!(cell_ > 0) || !std::isfinite(cell_)) cell_ = 1.f;
-  // the triangles far side first for each class of nodes (kz, sign of d[kz]): H = sign * p[kz]
-  depth_faces_.resize(24 * (size_t)n_faces);
+  // the triangles far side first for each class of nodes (kz, sign of d[kz]): H = sign * p[kz];
+  // their corners in the class's permuted coordinates (make_ray's kx, ky, kz), corner-major
+  depth_corners_.resize(54 * (size_t)n_faces);
+  depth_ids_.resize(6 * (size_t)n_faces);
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int c = 0; c < 6; ++c) {
     const int kz = c >> 1;
     const float sign = (c & 1) ? -1.f : 1.f;
+    int kx = kz + 1 == 3 ? 0 : kz + 1, ky = kx + 1 == 3 ? 0 : kx + 1;
+    if (sign < 0.f) std::swap(kx, ky);
+    const int perm[3] = {kx, ky, kz};
     std::vector<float> key(n_faces);
     for (int64_t t = 0; t < n_faces; ++t) {
       const float* p = tri_.data() + 9 * t;
@@ -182,13 +254,13 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
     std::vector<int32_t> o(n_faces);
     for (int64_t t = 0; t < n_faces; ++t) o[t] = (int32_t)t;
     std::stable_sort(o.begin(), o.end(), [&](int32_t a, int32_t b) { return key[a] > key[b]; });
-    int32_t* d = depth_faces_.data() + 4 * (size_t)c * n_faces;
+    int32_t* ids = depth_ids_.data() + (size_t)c * n_faces;
+    float* C = depth_corners_.data() + 9 * (size_t)c * n_faces;
     for (int64_t i = 0; i < n_faces; ++i) {
       const int32_t t = o[i];
-      d[4 * i] = faces_[3 * (size_t)t];
-      d[4 * i + 1] = faces_[3 * (size_t)t + 1];
-      d[4 * i + 2] = faces_[3 * (size_t)t + 2];
-      d[4 * i + 3] = t;
+      ids[i] = t;
+      for (int j = 0; j < 3; ++j)
+        for (int a = 0; a < 3; ++a) C[(size_t)(3 * j + a) * n_faces + i] = tri_[9 * (size_t)t + 3 * j + perm[a]];
     }
   }
 }
@@ -212,8 +284,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
     SweepScratch& s = *scratch_[omp_get_thread_num()];
     bool ready = true;
     try {
-      if (s.P.size() != 4 * (size_t)nv || s.rec.size() != (size_t)nf || s.front.size() != (size_t)n_recv_ + 1) {
-        s.P.assign(4 * (size_t)nv, 0.f);
+      if (s.rec.size() != (size_t)nf || s.front.size() != (size_t)n_recv_ + 1) {
         s.rec.resize(nf);
         s.front.resize(n_recv_ + 1);
         s.queries.resize(n_recv_ + 1);
@@ -239,12 +310,12 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       std::fill(row, row + row_words_, 0u);
       float xlo = INFINITY, xhi = -INFINITY, ylo = INFINITY, yhi = -INFINITY;
       for (int64_t v = 0; v < nv; ++v) {
-        float* q = s.P.data() + 4 * v;
-        sweep_project(f, verts_.data() + 3 * v, q[0], q[1], q[2]);
-        xlo = min_(xlo, q[0]);
-        xhi = max_(xhi, q[0]);
-        ylo = min_(ylo, q[1]);
-        yhi = max_(yhi, q[1]);
+        float X, Y, H;
+        sweep_project(f, verts_.data() + 3 * v, X, Y, H);
+        xlo = min_(xlo, X);
+        xhi = max_(xhi, X);
+        ylo = min_(ylo, Y);
+        yhi = max_(yhi, Y);
       }
       // The padding covers the difference between these projections and the test's own sheared
       // corners (a few ulps of M) by orders of magnitude, as the 3D grid's cell padding does.
@@ -268,26 +339,22 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       const int64_t ncell = any ? nx * ny : 0;
       s.start.assign(ncell + 1, 0u);
       if (any) {
-        // vertices in cell units: a triangle's box is then a min and max of these, less or more
-        // the padding (the rounding here is ~2^-11 cell at 4096 cells, the padding 1/64 cell)
-        for (int64_t v = 0; v < nv; ++v) {
-          float* q = s.P.data() + 4 * v;
-          q[0] = (q[0] - x0) * inv;
-          q[1] = (q[1] - y0) * inv;
-        }
+        // a triangle's box is a min and max of its corners in cell units, less or more the padding
+        // (the rounding here is ~2^-11 cell at 4096 cells, the padding 1/64 cell)
         const float padc = pad * inv;
         // The scatter takes the triangles far side first: every node of one (kz, sign) class has
         // the same depth keys, so one order per class, sorted once, leaves each cell's list sorted.
-        const int32_t* df = depth_faces_.data() + 4 * (size_t)depth_class(f) * nf;
-        const float* P = s.P.data();
+        const int c = depth_class(f);
+        const float* C = depth_corners_.data() + 9 * (size_t)c * nf;
+        const float* corner[9];
+        for (int j = 0; j < 9; ++j) corner[j] = C + (size_t)j * nf;
         // pass 1, far side first: each triangle's entry and cells, kept for the scatter, and the
         // counts of its cells
-        boxes(BoxJob{P, df, nf, padc, (int32_t)nx, (int32_t)ny, s.rec.data(), s.rect.data()});
+        boxes(BoxJob{corner, depth_ids_.data() + (size_t)c * nf, nf, f.ray.sx, f.ray.sy, f.sign, x0, y0, inv, padc,
+                     (int32_t)nx, (int32_t)ny, s.rec.data(), s.rect.data(), bounded ? s.hmin.data() : nullptr});
         uint32_t* cnt = s.start.data() + 1;
         for (int64_t i = 0; i < nf; ++i) {
-          const int32_t* fc = df + 4 * i;
           const int32_t* rc = s.rect.data() + 4 * i;
-          if (bounded) s.hmin[fc[3]] = min_(min_(P[4 * (size_t)fc[0] + 2], P[4 * (size_t)fc[1] + 2]), P[4 * (size_t)fc[2] + 2]);
           if (rc[2] - rc[0] <= 1 && rc[3] - rc[1] <= 1) {
             // most triangles cover at most 2 x 2 cells: counted without branching on how many
             const uint32_t ox = rc[2] > rc[0], oy = rc[3] > rc[1];

@@ -40,7 +40,10 @@ class HostSweep {
   std::vector<double> nrm_;     // R x 3, in processing order
   std::vector<double> dirs_;
   std::vector<int64_t> order_;
-  std::vector<int32_t> depth_faces_;  // 6 x F x 4: (a, b, c, triangle) far side first, per class
+  // per class of nodes (kz, sign of d[kz]), the triangles far side first: their ids (6 x F) and
+  // corners in the class's permuted coordinates, corner-major (6 x 9 x F)
+  std::vector<int32_t> depth_ids_;
+  std::vector<float> depth_corners_;
   int n_dirs_ = 0;
   int64_t n_recv_ = 0;
   float tmax_ = INFINITY;
