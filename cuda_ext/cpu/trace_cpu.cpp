@@ -143,6 +143,24 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
   std::vector<V3> dirf(in.n_dirs);
   for (int k = 0; k < in.n_dirs; ++k)
     dirf[k] = V3{(float)in.dirs[3 * k], (float)in.dirs[3 * k + 1], (float)in.dirs[3 * k + 2]};
+  // the nodes by coordinate: a receiver's rules are applied to 32 nodes at a time, as bit masks,
+  // with the arithmetic of in_front and cone_may_reach (the same products and sums, in order)
+  std::vector<double> dx(in.n_dirs), dy(in.n_dirs), dz(in.n_dirs);
+  for (int k = 0; k < in.n_dirs; ++k) dx[k] = in.dirs[3 * k], dy[k] = in.dirs[3 * k + 1], dz[k] = in.dirs[3 * k + 2];
+  auto front_word = [&](const double* n, int w) {
+    const int k0 = 32 * w, k1 = min_(in.n_dirs, k0 + 32);
+    uint32_t f = 0;
+    for (int k = k0; k < k1; ++k) f |= (uint32_t)((n[0] * dx[k] + n[1] * dy[k]) + n[2] * dz[k] > 0.0) << (k - k0);
+    return f;
+  };
+  auto cone_word = [&](const ConeFilter& c, int w) {
+    if (c.all) return ~0u;
+    const int k0 = 32 * w, k1 = min_(in.n_dirs, k0 + 32);
+    uint32_t f = 0;
+    for (int k = k0; k < k1; ++k) f |= (uint32_t)((dx[k] * c.ax + dy[k] * c.ay) + dz[k] * c.az >= c.cos_half) << (k - k0);
+    return f;
+  };
+  auto popc = [](uint32_t v) { return (uint64_t)__builtin_popcount(v); };
   const int nt = thread_count(threads);
   std::vector<std::vector<uint64_t>> changed_by_thread(nt);
   TraceStats total;
@@ -157,14 +175,14 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     for (int64_t i = r0; i < r1; ++i) {
       const int64_t r = in.order ? in.order[i] : i;
       const bool full = moved && moved[r];
+      const double* n = in.nrm + 3 * r;
+      const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
       auto skip_receiver = [&]() {  // none of its rays can have changed: count them by rule
-        // (without branching on each ray: most receivers are counted here, every step)
-        const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
         uint64_t front = 0, open = 0;
-        for (int k = 0; k < in.n_dirs; ++k) {
-          const uint64_t f = in_front(in.nrm + 3 * r, in.dirs + 3 * k);
-          front += f;
-          open += f & (m ? (uint64_t)get_bit(m, k) : 1u);
+        for (int w = 0; w < W; ++w) {
+          const uint32_t F = front_word(n, w);
+          front += popc(F);
+          open += popc(F & (m ? m[w] : ~0u));
         }
         st.rays_skipped_hemisphere += (uint64_t)in.n_dirs - front;
         st.rays_skipped_mask += front - open;
@@ -174,32 +192,34 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
         skip_receiver();
         continue;
       }
-      const double* n = in.nrm + 3 * r;
       const V3 o = receiver_origin(in.pos + 3 * r, n, in.scale);
-      if (!full) {
-        if (dirty_out_of_reach(sphere, o, n, in.tmax)) {
-          skip_receiver();
-          continue;
-        }
+      if (!full && dirty_out_of_reach(sphere, o, n, in.tmax)) {
+        skip_receiver();
+        continue;
       }
       const int ex = in.exclude ? in.exclude[r] : -1;
       // a receiver that moved traces all its rays: worth gathering its near field; the others trace
       // a few rays each, through the cells that changed
       if (full) near.build(tracer.g, o, n, ex);
-      const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
       const ConeFilter cone = make_cone_filter(o, sphere.c, sphere.r);
       for (int w = 0; w < W; ++w) {
+        const int k0 = 32 * w, k1 = min_(in.n_dirs, k0 + 32);
+        const uint32_t valid = k1 - k0 == 32 ? ~0u : (1u << (k1 - k0)) - 1u;
         const uint32_t old = bits[(size_t)r * W + w];
-        uint32_t word = full ? 0u : old;
-        const int k1 = min_(in.n_dirs, 32 * w + 32);
-        for (int k = 32 * w; k < k1; ++k) {
-          if (!in_front(n, in.dirs + 3 * k)) { ++st.rays_skipped_hemisphere; continue; }
-          if (m && !get_bit(m, k)) { ++st.rays_skipped_mask; word &= ~bit_mask(k); continue; }
+        const uint32_t F = front_word(n, w), M = m ? m[w] : ~0u;
+        st.rays_skipped_hemisphere += popc(valid & ~F);
+        st.rays_skipped_mask += popc(F & ~M);
+        // a ray the mask stops is 0; one behind the receiver keeps its bit (0 from any bake)
+        uint32_t word = full ? 0u : old & ~(F & ~M);
+        uint32_t todo = F & M;
+        if (!full) {
+          const uint32_t C = cone_word(cone, w);
+          st.rays_skipped_clean += popc(todo & ~C);
+          todo &= C;
+        }
+        for (; todo; todo &= todo - 1) {
+          const int k = k0 + __builtin_ctz(todo);
           if (!full) {
-            if (!cone_may_reach(cone, in.dirs + 3 * k)) {
-              ++st.rays_skipped_clean;
-              continue;
-            }
             if (old & bit_mask(k)) {  // open before: only a moved triangle can block it now
               const int h = open_ray_vs_moved(dirty, o, dirf[k], in.tmax, ex, cnt);
               if (h < 0) {
