@@ -199,20 +199,32 @@ def test_rotating_the_light_traces_nothing():
     assert rep.rays_traced == 0 and np.array_equal(b, d.bits())
 
 
+def still(name, mesh):
+    v = np.asarray(mesh.vertices, float)
+    return ScriptedObject(name, mesh, lambda t: (v, np.eye(4)))
+
+
+def translated(name, mesh, where):
+    """An object moved rigidly to where(t), a 3-vector."""
+    v = np.asarray(mesh.vertices, float)
+
+    def motion(t):
+        M = np.eye(4)
+        M[:3, 3] = where(t)
+        return v, M
+
+    return ScriptedObject(name, mesh, motion)
+
+
 def test_object_moving_where_no_rays_reach_costs_no_cross_rays():
     x, w = designs.load(9)
     box = trimesh.creation.box((2, 0.05, 2))
     top = box.submesh([np.flatnonzero(box.face_normals[:, 1] > 0.9)], append=True)  # faces up only
     blob = trimesh.creation.icosphere(2, radius=0.2)
-
-    def below(t):  # moves about under the sheet, where its upward rays never go
-        M = np.eye(4)
-        M[:3, 3] = [0.3 * np.sin(t), -1.0 - 0.2 * np.cos(t), 0.0]
-        return np.asarray(blob.vertices, float), M
-
-    still = np.asarray(top.vertices, float)
-    d = DynamicScene(Scripted([ScriptedObject("sheet", top, lambda t: (still, np.eye(4))),
-                               ScriptedObject("blob", blob, below)]), x, w)
+    # the blob moves about under the sheet, where its upward rays never go
+    d = DynamicScene(Scripted([still("sheet", top),
+                               translated("blob", blob, lambda t: [0.3 * np.sin(t), -1.0 - 0.2 * np.cos(t), 0.0])]),
+                     x, w)
     d.bake_full(0)
     rep = d.step(1)
     sheet, moving = rep.by_object
@@ -229,15 +241,7 @@ def test_open_rays_of_still_receivers_meet_only_the_moved_triangles():
     x, w = designs.load(9)
     sheet = trimesh.creation.box((3, 0.05, 3)).subdivide().subdivide().subdivide()
     ball = trimesh.creation.icosphere(2, radius=0.25)
-
-    def sliding(t):
-        M = np.eye(4)
-        M[:3, 3] = [-0.9 + 0.35 * t, 0.4, 0.1 * t]
-        return np.asarray(ball.vertices, float), M
-
-    still = np.asarray(sheet.vertices, float)
-    scene = Scripted([ScriptedObject("sheet", sheet, lambda t: (still, np.eye(4))),
-                      ScriptedObject("ball", ball, sliding)])
+    scene = Scripted([still("sheet", sheet), translated("ball", ball, lambda t: [-0.9 + 0.35 * t, 0.4, 0.1 * t])])
     d = DynamicScene(scene, x, w, cross="grid")
     d.bake_full(0)
     for t in range(1, 5):
@@ -255,13 +259,8 @@ def test_max_distance_limits_what_a_move_touches():
     ground = trimesh.creation.box((4, 0.05, 4)).subdivide().subdivide().subdivide()
     ball = trimesh.creation.icosphere(2, radius=0.2)
 
-    def far_ball(t):
-        M = np.eye(4)
-        M[:3, 3] = [0.2 * t, 3.0, 0.0]  # 3 above the ground, beyond max_distance 1
-        return np.asarray(ball.vertices, float), M
-
-    objs = [ScriptedObject("ground", ground, lambda t: (np.asarray(ground.vertices, float), np.eye(4))),
-            ScriptedObject("ball", ball, far_ball)]
+    # 3 above the ground, beyond max_distance 1
+    objs = [still("ground", ground), translated("ball", ball, lambda t: [0.2 * t, 3.0, 0.0])]
     near = DynamicScene(Scripted(objs, max_distance=1.0), x, w)
     near.bake_full(0)
     far = DynamicScene(Scripted(objs), x, w)

@@ -39,10 +39,9 @@ struct Mailbox {
   }
 };
 
-SDPRT_HD bool test_cell(const GridView& g, const RayPre& r, int x, int y, int z, int exclude,
-                        Mailbox& mb, TraceCounters& cnt) {
-  const int64_t slot = find_slot(g.keys, g.mask, x, y, z);
-  if (slot < 0) return false;
+// The triangles of one slot of the table against the ray (any hit ends it).
+SDPRT_HD bool test_slot(const GridView& g, const RayPre& r, int64_t slot, int exclude, Mailbox& mb,
+                        TraceCounters& cnt) {
   const uint32_t b = g.start[slot], n = g.count[slot];
   for (uint32_t i = 0; i < n; ++i) {
     const uint32_t t = g.tri_index[b + i];
@@ -53,6 +52,12 @@ SDPRT_HD bool test_cell(const GridView& g, const RayPre& r, int x, int y, int z,
     if (hit_any(r, g.tri + 9 * (size_t)t)) return true;
   }
   return false;
+}
+
+SDPRT_HD bool test_cell(const GridView& g, const RayPre& r, int x, int y, int z, int exclude,
+                        Mailbox& mb, TraceCounters& cnt) {
+  const int64_t slot = find_slot(g.keys, g.mask, x, y, z);
+  return slot >= 0 && test_slot(g, r, slot, exclude, mb, cnt);
 }
 
 // The traversal of one prepared ray. Cells inside the box skip[0..2]..skip[3..5] (when given) are
@@ -155,18 +160,12 @@ SDPRT_HD int open_ray_vs_moved(const GridView& d, V3 org, V3 dir, float tmax, in
       const int64_t slot = find_slot(d.keys, d.mask, s.c[0], s.c[1], s.c[2]);
       if (slot >= 0) {
         crossed = true;
-        const uint32_t b = d.start[slot], n = d.count[slot];
-        for (uint32_t i = 0; i < n; ++i) {
-          const uint32_t t = d.tri_index[b + i];
-          if (!counts_as_occluder(d.tri_object, t, exclude)) continue;
-          if (mb.seen(t)) { ++cnt.tri_repeats; continue; }
-          mb.put(t);
-          if (!ready) {  // most rays that cross the dirty cells meet no moved triangle's cell
+        if (d.count[slot] > 0) {
+          if (!ready) {  // many rays that cross the dirty cells meet only cells the moved triangles left
             r = make_ray(org, dir, tmax);
             ready = true;
           }
-          ++cnt.tri_tests;
-          if (hit_any(r, d.tri + 9 * (size_t)t)) return 1;
+          if (test_slot(d, r, slot, exclude, mb, cnt)) return 1;
         }
       }
     } else if (e >= 2) {
