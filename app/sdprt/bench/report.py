@@ -360,8 +360,8 @@ def skip_section(res) -> list[str]:
     if isinstance(sk, dict):
         L.append(f"Not available: {sk['not_available']}")
         return L + [""]
-    keys = ["rays_traced_self", "rays_traced_cross", "rays_skipped_hemisphere", "rays_skipped_self_occluded",
-            "rays_skipped_clean", "rays_skipped_static"]
+    keys = ["rays_traced_self", "rays_traced_cross", "rays_traced_moved_only", "rays_skipped_hemisphere",
+            "rays_skipped_self_occluded", "rays_skipped_clean", "rays_skipped_static"]
     rows = []
     for r in sk:
         if "error" in r:
@@ -369,11 +369,13 @@ def skip_section(res) -> list[str]:
             continue
         pairs = r["frames_stepped"] * r["all_pairs_per_frame"]
         traced = r["steps_rays_traced_self"] + r["steps_rays_traced_cross"]
-        rows.append([r["scene"], r["frames_stepped"], pairs] + [r[f"steps_{k}"] for k in keys]
+        rows.append([r["scene"], r["frames_stepped"], pairs] + [r.get(f"steps_{k}", "") for k in keys]
                     + [_f(traced / pairs if pairs else None, "{:.2%}")])
     L.append("Counters summed over the incremental steps after the full bake of frame 0 (sdprt.dynamic). "
              "A (vertex, node) pair may count under one skip rule and, for the cross-visibility pass, "
-             "as traced or skipped again; 'pairs' is frames x V x N.")
+             "as traced or skipped again; 'pairs' is frames x V x N. 'traced_moved_only': of the traced, "
+             "the rays that were open, from receivers that did not move, tested against the moved triangles "
+             "alone.")
     L.append("")
     L.append(_table(["scene", "steps", "pairs"] + [k.replace("rays_", "") for k in keys] + ["traced / pairs"], rows))
     L.append("")
