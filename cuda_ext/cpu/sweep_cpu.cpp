@@ -337,7 +337,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         }
       }
       const int64_t ncell = any ? nx * ny : 0;
-      s.start.assign(ncell + 1, 0u);
+      s.start.assign(ncell + 1 + 3, 0u);  // + three spare counters (kSpare)
       if (any) {
         // a triangle's box is a min and max of its corners in cell units, less or more the padding
         // (the rounding here is ~2^-11 cell at 4096 cells, the padding 1/64 cell)
@@ -353,17 +353,21 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         boxes(BoxJob{corner, depth_ids_.data() + (size_t)c * nf, nf, f.ray.sx, f.ray.sy, f.sign, x0, y0, inv, padc,
                      (int32_t)nx, (int32_t)ny, s.rec.data(), s.rect.data(), bounded ? s.hmin.data() : nullptr});
         uint32_t* cnt = s.start.data() + 1;
+        const size_t spare0 = (size_t)ncell;  // cnt[ncell..ncell + 2]: start[ncell + 1..ncell + 3]
         for (int64_t i = 0; i < nf; ++i) {
           const int32_t* rc = s.rect.data() + 4 * i;
           if (rc[2] - rc[0] <= 1 && rc[3] - rc[1] <= 1) {
-            // most triangles cover at most 2 x 2 cells: counted without branching on how many
+            // most triangles cover at most 2 x 2 cells: counted without branching on how many; a
+            // cell it does not cover is a spare counter of its own, so that no counter waits on
+            // the one just before it (a cell counted twice in a row would)
             const uint32_t ox = rc[2] > rc[0], oy = rc[3] > rc[1];
             const size_t c00 = (size_t)rc[1] * nx + rc[0];
-            const size_t c10 = c00 + ox, c01 = c00 + oy * nx, c11 = c01 + ox;
+            const size_t c10 = ox ? c00 + 1 : spare0, c01 = oy ? c00 + nx : spare0 + 1;
+            const size_t c11 = (ox & oy) ? c00 + nx + 1 : spare0 + 2;
             cnt[c00] += 1;
-            cnt[c10] += ox;
-            cnt[c01] += oy;
-            cnt[c11] += ox & oy;
+            cnt[c10] += 1;
+            cnt[c01] += 1;
+            cnt[c11] += 1;
           } else {
             for (int32_t y = rc[1]; y <= rc[3]; ++y)
               for (int32_t x = rc[0]; x <= rc[2]; ++x) ++cnt[(size_t)y * nx + x];
@@ -377,11 +381,13 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         }
         for (int64_t i = 0; i < ncell; ++i) s.start[i + 1] += s.start[i];
         const size_t n_entries = s.start[ncell];
+        for (int j = 1; j <= 3; ++j) s.start[ncell + j] = (uint32_t)n_entries;  // the spare slot, for writes not kept
         if (s.entries.size() < n_entries + 1) s.entries.resize(n_entries + 1);  // + a slot for writes not kept
         my_entries += (int64_t)n_entries;
         // `start` is left holding each cell's end, and the cell before's end is its start
         uint32_t* head = s.start.data();
         Entry* out = s.entries.data();
+        const size_t sp = (size_t)ncell + 1;
         for (int64_t i = 0; i < nf; ++i) {
           const int32_t* rc = s.rect.data() + 4 * i;
           const Entry e = s.rec[i];
@@ -390,17 +396,17 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
             // spare slot past the end, and its head does not move
             const uint32_t ox = rc[2] > rc[0], oy = rc[3] > rc[1];
             const size_t c00 = (size_t)rc[1] * nx + rc[0];
-            const size_t c10 = c00 + ox, c01 = c00 + oy * nx, c11 = c01 + ox;
-            // (the slot by arithmetic, not a branch: whether a triangle spans two cells is a coin
-            // toss the branch predictor loses)
-            const size_t spare = n_entries, oxy = ox & oy;
+            // a cell it does not cover is a spare head, each its own, that always points at the
+            // spare slot: no head waits on another, and no branch on a coin toss the predictor loses
+            const size_t c10 = ox ? c00 + 1 : sp, c01 = oy ? c00 + nx : sp + 1;
+            const size_t c11 = (ox & oy) ? c00 + nx + 1 : sp + 2;
             out[head[c00]++] = e;
-            out[spare + ox * (head[c10] - spare)] = e;
+            out[head[c10]] = e;
             head[c10] += ox;
-            out[spare + oy * (head[c01] - spare)] = e;
+            out[head[c01]] = e;
             head[c01] += oy;
-            out[spare + oxy * (head[c11] - spare)] = e;
-            head[c11] += oxy;
+            out[head[c11]] = e;
+            head[c11] += ox & oy;
           } else {
             for (int32_t y = rc[1]; y <= rc[3]; ++y)
               for (int32_t x = rc[0]; x <= rc[2]; ++x) out[head[(size_t)y * nx + x]++] = e;
