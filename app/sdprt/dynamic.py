@@ -40,7 +40,7 @@ REBAKE_FRACTION = 0.5
 # same bits): the grid costs about GRID_RAY_NS per ray; the sweep SWEEP_BIN_NS per (node, occluding
 # triangle) for its 2D grids plus SWEEP_RAY_NS per ray. Thread-nanoseconds, measured on the 2-core
 # development VM (bench/incremental.py, sdprt bench); only their ratios matter.
-GRID_RAY_NS, SWEEP_BIN_NS, SWEEP_RAY_NS = 500.0, 26.0, 120.0
+GRID_RAY_NS, SWEEP_BIN_NS, SWEEP_RAY_NS = 500.0, 22.0, 120.0
 
 
 def _popcount(bits: np.ndarray) -> int:
