@@ -235,9 +235,10 @@ def test_object_moving_where_no_rays_reach_costs_no_cross_rays():
 
 
 def test_open_rays_of_still_receivers_meet_only_the_moved_triangles():
-    # a ball slides low over a still sheet: the sheet's open rays through the ball's cells are
-    # tested against the ball's triangles alone, those it blocked before are traced in full (the
-    # ball may have left them), and every step still equals a full bake
+    # a ball slides low over a still sheet: the sheet's rays through the ball's cells are tested
+    # against the ball's triangles first, which settle those that were open and those the ball
+    # blocks; the others, blocked before, are traced in full (the ball may have left them), and
+    # every step still equals a full bake
     x, w = designs.load(9)
     sheet = trimesh.creation.box((3, 0.05, 3)).subdivide().subdivide().subdivide()
     ball = trimesh.creation.icosphere(2, radius=0.25)

@@ -53,8 +53,9 @@ def _add(total: dict, s: dict, kind: str, per_object: dict | None = None) -> Non
         d["rays_skipped_hemisphere"] += s["rays_skipped_hemisphere"]
         d["rays_skipped_self_occluded"] += s["rays_skipped_mask"]
         d["rays_skipped_clean"] += s["rays_skipped_clean"]
-        # of the rays traced: those that were open, from receivers that stayed, traced against
-        # the moved triangles alone (cuda_ext/include/sdprt/trace.h, open_ray_vs_moved)
+        # of the rays traced: those of receivers that stayed that the moved triangles alone settle
+        # (open before and not blocked by them, or blocked by them: cuda_ext/include/sdprt/trace.h,
+        # blocked_by_moved)
         d["rays_traced_moved_only"] += s.get("rays_moved_only", 0)
 
 

@@ -635,7 +635,7 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   dirty_start_.assign((size_t)dirty_mask_ + 1, 0u);
   dirty_count_.assign((size_t)dirty_mask_ + 1, 0u);
   // with, per cell, the moved triangles that entered it (ins is sorted by cell): an open ray of a
-  // receiver that stayed can only be blocked now by one of these (trace.h, open_ray_vs_moved)
+  // receiver that stayed can only be blocked now by one of these (trace.h, blocked_by_moved)
   dirty_pool_.resize(ins.size());
   for (size_t j = 0; j < ins.size(); ++j) dirty_pool_[j] = ins[j].tri;
   for (int a = 0; a < 3; ++a) dlo_[a] = INT32_MAX, dhi_[a] = INT32_MIN;

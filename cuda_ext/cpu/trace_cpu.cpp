@@ -220,21 +220,20 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
         for (; todo; todo &= todo - 1) {
           const int k = k0 + __builtin_ctz(todo);
           if (!full) {
-            if (old & bit_mask(k)) {  // open before: only a moved triangle can block it now
-              const int h = open_ray_vs_moved(dirty, o, dirf[k], in.tmax, ex, cnt);
-              if (h < 0) {
-                ++st.rays_skipped_clean;
-                continue;
-              }
-              ++st.rays_traced;
+            // the moved triangles first: an open ray needs nothing else (only they can block it
+            // now), a blocked one is done if one of them blocks it still
+            const int h = blocked_by_moved(dirty, o, dirf[k], in.tmax, ex, cnt);
+            if (h < 0) {
+              ++st.rays_skipped_clean;
+              continue;
+            }
+            ++st.rays_traced;
+            if (h || (old & bit_mask(k))) {
               ++st.rays_moved_only;
               if (h) word &= ~bit_mask(k);
               continue;
             }
-            if (!crosses_cells(dirty, o, dirf[k], in.tmax)) {
-              ++st.rays_skipped_clean;
-              continue;
-            }
+            --st.rays_traced;  // counted once, below
           }
           ++st.rays_traced;
           const RayPre ray = make_ray(o, dirf[k], in.tmax);

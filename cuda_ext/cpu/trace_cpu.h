@@ -28,7 +28,7 @@ struct TraceStats {
   uint64_t rays_skipped_hemisphere = 0;
   uint64_t rays_skipped_mask = 0;
   uint64_t rays_skipped_clean = 0;  // incremental: ray crosses no dirty cell
-  uint64_t rays_moved_only = 0;     // incremental: traced against the moved triangles alone
+  uint64_t rays_moved_only = 0;     // incremental: settled by the moved triangles alone
   uint64_t tri_tests = 0;
   uint64_t cells_visited = 0;
   uint64_t words_changed = 0;
@@ -43,8 +43,8 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
                       int64_t r1, uint32_t* bits, int threads);
 
 // Incremental trace after grid.update(): receivers flagged in `moved` are traced in full, the
-// others only along rays that cross a dirty cell, and those that were open only against the moved
-// triangles (include/sdprt/trace.h, open_ray_vs_moved). Bits are updated in place; the flat indices of
+// others only along rays that cross a dirty cell, first against the moved triangles alone, which
+// settle the rays that were open and those they block (include/sdprt/trace.h, blocked_by_moved). Bits are updated in place; the flat indices of
 // the words that changed are appended to `changed` in increasing order.
 TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t* moved, int64_t r0,
                         int64_t r1, uint32_t* bits, std::vector<uint64_t>* changed, int threads);

@@ -1,8 +1,7 @@
 // The incremental trace of a dynamic scene on the device (cuda_api.h says what it promises). One
 // warp per (receiver, word), as in trace_cuda.cu; each lane decides its ray by the rules of
 // retrace_host (trace_cpu.cpp) with the same shared code: dirty_sphere, dirty_out_of_reach,
-// make_cone_filter, open_ray_vs_moved and crosses_cells over the dirty set, occluded_grid over the
-// whole grid.
+// make_cone_filter, blocked_by_moved over the dirty set, occluded_grid over the whole grid.
 #include <cuda_runtime.h>
 
 #include <algorithm>
@@ -116,17 +115,24 @@ __global__ void retrace_words(RetraceArgs a) {
       const int ex = a.exclude ? a.exclude[r] : -1;
       if (!full && !cone_may_reach(make_cone_filter(o, a.sphere.c, a.sphere.r), x)) {
         kind = kClean;
-      } else if (!full && bit) {  // open before: only a moved triangle can block it now
-        TraceCounters cnt;
-        const int h = open_ray_vs_moved(a.dirty, o, d, a.tmax, ex, cnt);
-        kind = h < 0 ? kClean : kMovedOnly;
-        bit = h <= 0;
-      } else if (!full && !crosses_cells(a.dirty, o, d, a.tmax)) {
-        kind = kClean;
       } else {
-        kind = kTraced;
-        TraceCounters cnt;
-        bit = !occluded_grid(a.g, o, d, a.tmax, ex, cnt);
+        // the moved triangles first (retrace_host's order): an open ray needs nothing else, a
+        // blocked one is done if one of them blocks it still
+        int h = 0;
+        if (!full) {
+          TraceCounters cnt;
+          h = blocked_by_moved(a.dirty, o, d, a.tmax, ex, cnt);
+        }
+        if (h < 0) {
+          kind = kClean;
+        } else if (!full && (h || bit)) {
+          kind = kMovedOnly;
+          bit = bit && !h;
+        } else {
+          kind = kTraced;
+          TraceCounters cnt;
+          bit = !occluded_grid(a.g, o, d, a.tmax, ex, cnt);
+        }
       }
     }
   }

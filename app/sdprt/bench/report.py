@@ -374,8 +374,8 @@ def skip_section(res) -> list[str]:
     L.append("Counters summed over the incremental steps after the full bake of frame 0 (sdprt.dynamic). "
              "A (vertex, node) pair may count under one skip rule and, for the cross-visibility pass, "
              "as traced or skipped again; 'pairs' is frames x V x N. 'traced_moved_only': of the traced, "
-             "the rays that were open, from receivers that did not move, tested against the moved triangles "
-             "alone.")
+             "the rays of receivers that did not move that the moved triangles alone settled (open before "
+             "and not blocked by them, or blocked by them).")
     L.append("")
     L.append(_table(["scene", "steps", "pairs"] + [k.replace("rays_", "") for k in keys] + ["traced / pairs"], rows))
     L.append("")

@@ -121,32 +121,15 @@ SDPRT_HD bool in_front(const double* n, const double* x) {
 
 namespace sdprt {
 
-// Does the segment cross any cell of a cell set (the dirty cells of an update)? Traverses the
-// set's bounding box alone and probes the set's own small table.
-SDPRT_HD bool crosses_cells(const GridView& d, V3 org, V3 dir, float tmax) {
-  if (d.hi[0] < d.lo[0]) return false;
-  DdaState s = dda_begin(d, d.lo, d.hi, org, dir, tmax);
-  if (!s.alive) return false;
-  const float cell_t = d.cell / max_(max_(absf(dir.x), absf(dir.y)), absf(dir.z));
-  for (;;) {
-    const int e = empty_distance(d, s.c[0], s.c[1], s.c[2]);  // the set's own distance field
-    if (e == 0) {
-      if (find_slot(d.keys, d.mask, s.c[0], s.c[1], s.c[2]) >= 0) return true;
-    } else if (e >= 2) {
-      if (dda_jump(d, s, org, dir, s.t + (float)(e - 1) * cell_t)) continue;
-      return false;
-    }
-    if (!dda_step(d, s, org)) return false;
-  }
-}
-
-// A ray that was open before an update, from a receiver that did not move: no triangle that
-// stayed blocked it then, and none does now (the same floats, the same test), so it is blocked now
-// exactly when a moved triangle blocks it. The dirty view lists, per dirty cell, the moved
-// triangles now in it; a moved triangle is hit only inside a cell of its own range, which the
-// update made dirty. Returns -1 when the ray crosses no dirty cell (clean), else whether a moved
-// triangle blocks it.
-SDPRT_HD int open_ray_vs_moved(const GridView& d, V3 org, V3 dir, float tmax, int exclude, TraceCounters& cnt) {
+// What the moved triangles alone say of a ray of a receiver that did not move, after an update.
+// The triangles that stayed are the same floats under the same test, so a ray that was open is
+// blocked now exactly when a moved triangle blocks it, and a ray a moved triangle blocks is blocked
+// whatever blocked it before. The dirty view lists, per dirty cell, the moved triangles now in it;
+// a moved triangle is hit only inside a cell of its own range, which the update made dirty, and a
+// ray that crosses no dirty cell has not changed at all. Traverses the dirty cells' box alone,
+// skipping through the set's own distance field. Returns -1 when the ray crosses no dirty cell
+// (clean), else whether a moved triangle blocks it.
+SDPRT_HD int blocked_by_moved(const GridView& d, V3 org, V3 dir, float tmax, int exclude, TraceCounters& cnt) {
   if (d.hi[0] < d.lo[0]) return -1;
   DdaState s = dda_begin(d, d.lo, d.hi, org, dir, tmax);
   if (!s.alive) return -1;
@@ -210,7 +193,7 @@ SDPRT_HD bool dirty_out_of_reach(const DirtySphere& s, V3 o, const double* n, fl
   return behind || beyond;
 }
 
-// A cheap conservative filter before crosses_cells: the cone of directions from `org` that can
+// A cheap conservative filter before blocked_by_moved: the cone of directions from `org` that can
 // reach a sphere (centre c, radius r) holding the dirty cells. Receivers inside it keep every ray.
 struct ConeFilter {
   double ax, ay, az;  // unit axis toward the centre
