@@ -19,6 +19,7 @@ find_package(OpenMP REQUIRED COMPONENTS CXX)
 set(SDPRT_CPU_SOURCES
   cuda_ext/cpu/bindings.cpp
   cuda_ext/cpu/grid_cpu.cpp
+  cuda_ext/cpu/normals_cpu.cpp
   cuda_ext/cpu/sweep_cpu.cpp
   cuda_ext/cpu/trace_cpu.cpp
 )

@@ -83,6 +83,27 @@ def test_vertex_on_plane_is_open(t21):
     assert np.array_equal(r.visible()[centre], x[:, 1] > 0)
 
 
+@pytest.mark.parametrize("scale", [1.0, 1e-150, 1e150])
+def test_area_weighted_normals_of_the_core_are_the_numpy_definition(scale):
+    # the same floats, bit for bit: soups with zero-area and repeated faces, isolated vertices,
+    # meshes far from the origin and at extreme scales
+    rng = np.random.default_rng(3)
+    for trial in range(6):
+        v = rng.normal(size=(200, 3)) * scale + (1e3 * scale if trial % 2 else 0.0)
+        f = rng.integers(0, 180, size=(300, 3)).astype(np.int32)   # vertices 180..199 isolated
+        f[:20, 2] = f[:20, 1]                                       # zero-area faces
+        f[20:30] = f[30:40]                                         # repeated faces
+        ref = M._area_weighted_normals_numpy(v, f)
+        got = M.area_weighted_normals(v, f)
+        assert np.array_equal(got, ref), trial
+        assert not got[180:].any()
+    ico = trimesh.creation.icosphere(3)
+    assert np.array_equal(M.area_weighted_normals(ico.vertices * scale, ico.faces),
+                          M._area_weighted_normals_numpy(ico.vertices * scale, ico.faces))
+    with pytest.raises(ValueError, match="out of range"):
+        M.area_weighted_normals(v, np.array([[0, 1, 200]], np.int32))
+
+
 def test_inside_closed_box_and_sphere_all_shut(t21):
     x, w = t21
     for m in (trimesh.creation.box((2, 2, 2)), trimesh.creation.icosphere(3)):

@@ -70,7 +70,19 @@ def validate_geometry(vertices, faces, what: str = "mesh") -> tuple[np.ndarray, 
 
 
 def area_weighted_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Vertex normals as the sum of the (area-weighted) face normals around each vertex."""
+    """Vertex normals as the sum of the (area-weighted) face normals around each vertex: the
+    same floats as _area_weighted_normals_numpy below, computed in the core (a deforming object
+    needs them at every step; the core is ~10x faster)."""
+    from . import _core
+
+    v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
+    f = np.ascontiguousarray(faces, dtype=np.int32).reshape(-1, 3)
+    return _core.area_weighted_normals(v, f)
+
+
+def _area_weighted_normals_numpy(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The definition, in numpy: sum of the cross products (b - a) x (c - a) at each corner, in
+    face order, after an exact power-of-two rescale about the centre, then normalized."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     if len(v):

@@ -7,6 +7,7 @@
 #include <nanobind/stl/vector.h>
 #include <nanobind/stl/function.h>
 
+#include <algorithm>
 #include <cmath>
 #include <string>
 
@@ -14,6 +15,7 @@
 
 #include "../cuda/cuda_api.h"
 #include "grid_cpu.h"
+#include "normals_cpu.h"
 #include "sweep_cpu.h"
 #include "trace_cpu.h"
 
@@ -159,6 +161,25 @@ NB_MODULE(_core, m) {
         g.box(lo, hi);
         return std::vector<int>{lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]};
       });
+
+  m.def("area_weighted_normals",
+        [](In<double, 3> vertices, In<int32_t, 3> faces) {
+          const int64_t nv = (int64_t)vertices.shape(0), nf = (int64_t)faces.shape(0);
+          const int32_t* f = faces.data();
+          for (int64_t i = 0; i < 3 * nf; ++i)
+            if (f[i] < 0 || f[i] >= nv)
+              throw std::invalid_argument("faces: index " + std::to_string(f[i]) + " at face " +
+                                          std::to_string(i / 3) + " is out of range for " + std::to_string(nv) +
+                                          " vertices");
+          double* out = new double[3 * (size_t)std::max<int64_t>(nv, 1)];
+          nb::capsule owner(out, [](void* p) noexcept { delete[] (double*)p; });
+          {
+            nb::gil_scoped_release release;
+            area_weighted_normals(vertices.data(), nv, f, nf, out);
+          }
+          return nb::ndarray<nb::numpy, double, nb::shape<-1, 3>>(out, {(size_t)nv, 3}, owner);
+        },
+        "vertices"_a, "faces"_a);
 
   m.def("trace",
         [](const HostGrid& g, In<float, 3> pos, In<double, 3> nrm, In<double, 3> dirs, Bits bits,
