@@ -227,13 +227,12 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
               ++st.rays_skipped_clean;
               continue;
             }
-            ++st.rays_traced;
             if (h || (old & bit_mask(k))) {
+              ++st.rays_traced;
               ++st.rays_moved_only;
               if (h) word &= ~bit_mask(k);
               continue;
             }
-            --st.rays_traced;  // counted once, below
           }
           ++st.rays_traced;
           const RayPre ray = make_ray(o, dirf[k], in.tmax);
