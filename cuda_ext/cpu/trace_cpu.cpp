@@ -2,6 +2,10 @@
 
 #include <omp.h>
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+
 #include <sdprt/trace.h>
 
 #include <algorithm>
@@ -147,18 +151,33 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
   // with the arithmetic of in_front and cone_may_reach (the same products and sums, in order)
   std::vector<double> dx(in.n_dirs), dy(in.n_dirs), dz(in.n_dirs);
   for (int k = 0; k < in.n_dirs; ++k) dx[k] = in.dirs[3 * k], dy[k] = in.dirs[3 * k + 1], dz[k] = in.dirs[3 * k + 2];
-  auto front_word = [&](const double* n, int w) {
-    const int k0 = 32 * w, k1 = min_(in.n_dirs, k0 + 32);
+  // (padded to whole words with zero directions, which are in no hemisphere and no cone)
+  const int n_pad = 32 * W;
+  dx.resize(n_pad, 0.0), dy.resize(n_pad, 0.0), dz.resize(n_pad, 0.0);
+  // bit k - 32 w of ((a x[k] + b y[k]) + c z[k]) > t (ge: >= t) over the word's 32 nodes
+  auto dot_word = [&](double a, double b, double c, double t, bool ge, int w) {
+    const int k0 = 32 * w;
     uint32_t f = 0;
-    for (int k = k0; k < k1; ++k) f |= (uint32_t)((n[0] * dx[k] + n[1] * dy[k]) + n[2] * dz[k] > 0.0) << (k - k0);
+#if defined(__SSE2__)
+    const __m128d A = _mm_set1_pd(a), B = _mm_set1_pd(b), C = _mm_set1_pd(c), T = _mm_set1_pd(t);
+    for (int j = 0; j < 32; j += 2) {
+      const __m128d v = _mm_add_pd(_mm_add_pd(_mm_mul_pd(A, _mm_loadu_pd(&dx[k0 + j])), _mm_mul_pd(B, _mm_loadu_pd(&dy[k0 + j]))),
+                                   _mm_mul_pd(C, _mm_loadu_pd(&dz[k0 + j])));
+      f |= (uint32_t)_mm_movemask_pd(ge ? _mm_cmpge_pd(v, T) : _mm_cmpgt_pd(v, T)) << j;
+    }
+#else
+    for (int j = 0; j < 32; ++j) {
+      const double v = (a * dx[k0 + j] + b * dy[k0 + j]) + c * dz[k0 + j];
+      f |= (uint32_t)(ge ? v >= t : v > t) << j;
+    }
+#endif
     return f;
   };
+  // in_front's n[0] x[0] + ..., and cone_may_reach's x[0] ax + ...: the same products (a product
+  // does not depend on the order of its factors) summed in the same order
+  auto front_word = [&](const double* n, int w) { return dot_word(n[0], n[1], n[2], 0.0, false, w); };
   auto cone_word = [&](const ConeFilter& c, int w) {
-    if (c.all) return ~0u;
-    const int k0 = 32 * w, k1 = min_(in.n_dirs, k0 + 32);
-    uint32_t f = 0;
-    for (int k = k0; k < k1; ++k) f |= (uint32_t)((dx[k] * c.ax + dy[k] * c.ay) + dz[k] * c.az >= c.cos_half) << (k - k0);
-    return f;
+    return c.all ? ~0u : dot_word(c.ax, c.ay, c.az, c.cos_half, true, w);
   };
   auto popc = [](uint32_t v) { return (uint64_t)__builtin_popcount(v); };
   const int nt = thread_count(threads);
