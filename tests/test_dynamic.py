@@ -255,6 +255,34 @@ def test_open_rays_of_still_receivers_meet_only_the_moved_triangles():
         assert np.array_equal(d.bits(), full.bits()), f"step {t}"
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_dirty_sphere_holds_what_moved_and_no_more_than_its_box(seed):
+    # the sphere the retrace filters by (a Ritter sphere of the dirty cells, or their box's when
+    # smaller) holds every corner of every moved triangle, where it was and where it is
+    from sdprt import _core
+
+    rng = np.random.default_rng(seed)
+    m = trimesh.creation.icosphere(3)
+    v0 = np.asarray(m.vertices, np.float32)
+    f = np.asarray(m.faces, np.int32)
+    g = _core.Grid(v0, f, None, 0.0, 1)
+    assert g.dirty_sphere[3] < 0                       # nothing moved yet
+    v1 = v0.copy()
+    patch = np.linalg.norm(v0 - v0[rng.integers(len(v0))], axis=1) < 0.5
+    v1[patch] += rng.normal(scale=0.1, size=3).astype(np.float32)
+    g.update(v1, 1)
+    c, r = np.array(g.dirty_sphere[:3]), g.dirty_sphere[3]
+    moved = np.any(patch[f], axis=1)
+    for v in (v0, v1):
+        assert np.linalg.norm(v[f[moved]].reshape(-1, 3) - c, axis=1).max() <= r
+    lo, hi = np.minimum(v0[patch].min(0), v1[patch].min(0)), np.maximum(v0[patch].max(0), v1[patch].max(0))
+    # no larger than the sphere of the dirty cells' box (at most a cell and its padding past
+    # what moved, on every side)
+    assert r <= 0.5 * np.linalg.norm(hi - lo + 2.1 * g.cell_size)
+    g.update(v1, 1)                                     # nothing moved: no sphere
+    assert g.dirty_sphere[3] < 0
+
+
 def test_max_distance_limits_what_a_move_touches():
     x, w = designs.load(9)
     ground = trimesh.creation.box((4, 0.05, 4)).subdivide().subdivide().subdivide()

@@ -155,6 +155,11 @@ NB_MODULE(_core, m) {
       .def_prop_ro("entries", &HostGrid::entries)
       .def_prop_ro("n_faces", &HostGrid::n_faces)
       .def_prop_ro("dirty_cells", [](const HostGrid& g) { return g.dirty_keys().size(); })
+      .def_prop_ro("dirty_sphere", [](const HostGrid& g) {  // centre and radius; radius < 0: none
+        double c[3], r;
+        g.dirty_bound(c, r);
+        return std::vector<double>{c[0], c[1], c[2], r};
+      })
       .def_prop_ro("seconds_build", [](const HostGrid& g) { return g.build_stats().seconds; })
       .def_prop_ro("box", [](const HostGrid& g) {
         int lo[3], hi[3];

@@ -413,6 +413,7 @@ void HostGrid::clear_dirty() {
   dirty_count_.assign(16, 0u);
   dirty_pool_.clear();
   dirty_mask_ = 15;
+  dsr_ = -1.0;
   for (int a = 0; a < 3; ++a) dlo_[a] = 0, dhi_[a] = -1;
 }
 
@@ -650,7 +651,60 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     for (int a = 0; a < 3; ++a) dlo_[a] = std::min(dlo_[a], xyz[a]), dhi_[a] = std::max(dhi_[a], xyz[a]);
   }
   build_dirty_distance(threads);
+  bound_dirty();
   return m;
+}
+
+void HostGrid::bound_dirty() {
+  dsr_ = -1.0;
+  if (dirty_keys_.empty()) return;
+  const double cell = (double)cell_;
+  auto centre = [&](uint64_t k, double* p) {
+    int xyz[3];
+    key_cell(k, xyz);
+    for (int a = 0; a < 3; ++a) p[a] = (double)origin_[a] + ((double)xyz[a] + 0.5) * cell;
+  };
+  auto d2 = [](const double* a, const double* b) {
+    return (a[0] - b[0]) * (a[0] - b[0]) + (a[1] - b[1]) * (a[1] - b[1]) + (a[2] - b[2]) * (a[2] - b[2]);
+  };
+  // Ritter (1990): from the farthest pair of centres, grown over every centre left outside
+  double p[3], q[3] = {0, 0, 0}, t[3], best = -1.0;
+  centre(dirty_keys_[0], p);
+  for (uint64_t k : dirty_keys_) {
+    centre(k, t);
+    if (d2(t, p) > best) best = d2(t, p), q[0] = t[0], q[1] = t[1], q[2] = t[2];
+  }
+  best = -1.0;
+  for (uint64_t k : dirty_keys_) {
+    centre(k, t);
+    if (d2(t, q) > best) best = d2(t, q), p[0] = t[0], p[1] = t[1], p[2] = t[2];
+  }
+  double c[3] = {0.5 * (p[0] + q[0]), 0.5 * (p[1] + q[1]), 0.5 * (p[2] + q[2])};
+  double r = 0.5 * std::sqrt(d2(p, q));
+  for (uint64_t k : dirty_keys_) {
+    centre(k, t);
+    const double d = std::sqrt(d2(t, c));
+    if (d > r) {
+      const double nr = 0.5 * (r + d);
+      for (int a = 0; a < 3; ++a) c[a] += (t[a] - c[a]) * (nr - r) / d;
+      r = nr;
+    }
+  }
+  // the cells whole: half a cell's diagonal more, and a margin far above the rounding of the above
+  r = (r + 0.8660254037844387 * cell) * (1.0 + 1e-9) + 1e-6 * cell;
+  // the box's sphere, when it is smaller
+  double bc[3], half2 = 0.0;
+  for (int a = 0; a < 3; ++a) {
+    const double lo = (double)origin_[a] + (double)dlo_[a] * cell, hi = (double)origin_[a] + (double)(dhi_[a] + 1) * cell;
+    bc[a] = 0.5 * (lo + hi);
+    half2 += 0.25 * (hi - lo) * (hi - lo);
+  }
+  if (std::sqrt(half2) <= r) {
+    for (int a = 0; a < 3; ++a) c[a] = bc[a];
+    r = std::sqrt(half2);
+  }
+  for (int a = 0; a < 3; ++a) dsc_[a] = c[a];
+  dsr_ = r;
 }
 
 void HostGrid::build_dirty_distance(int threads) {

@@ -51,6 +51,9 @@ class HostGrid {
   // is their bounding box.
   GridView dirty_view() const;
   bool has_dirty() const { return !dirty_keys_.empty(); }
+  // A sphere holding every dirty cell whole (world units; r < 0 when there are none): the smaller
+  // of the box's and a Ritter sphere of the cells, so that fewer receivers and rays are in reach.
+  void dirty_bound(double* c, double& r) const { c[0] = dsc_[0], c[1] = dsc_[1], c[2] = dsc_[2], r = dsr_; }
   const std::vector<uint64_t>& dirty_keys() const { return dirty_keys_; }
   void clear_dirty();
 
@@ -104,6 +107,8 @@ class HostGrid {
   std::vector<uint64_t> dirty_table_;
   std::vector<uint32_t> dirty_start_, dirty_count_, dirty_pool_;  // per slot of dirty_table_
   uint32_t dirty_mask_ = 0;
+  double dsc_[3] = {0, 0, 0}, dsr_ = -1.0;  // dirty_bound()
+  void bound_dirty();
   int dlo_[3] = {0, 0, 0}, dhi_[3] = {-1, -1, -1};
 
   GridBuildStats stats_;

@@ -142,7 +142,7 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
   const int W = words_per_vertex(in.n_dirs);
   const RayTracer tracer{grid.view(), Method::Grid, (uint32_t)grid.n_faces()};
   const GridView dirty = grid.dirty_view();
-  const DirtySphere sphere = dirty_sphere(dirty, grid.has_dirty());
+  const DirtySphere sphere = dirty_sphere(grid);
   const bool any_dirty = sphere.any;
   std::vector<V3> dirf(in.n_dirs);
   for (int k = 0; k < in.n_dirs; ++k)

@@ -4,6 +4,8 @@
 #include <cmath>
 #include <vector>
 
+#include <sdprt/trace.h>
+
 #include "grid_cpu.h"
 
 namespace sdprt {
@@ -37,6 +39,14 @@ struct TraceStats {
 };
 
 enum class Method { Brute, Grid };
+
+// The sphere of the grid's dirty cells (HostGrid::dirty_bound), as the incremental traces use it.
+inline DirtySphere dirty_sphere(const HostGrid& g) {
+  DirtySphere s{{0, 0, 0}, 0, false};
+  g.dirty_bound(s.c, s.r);
+  s.any = g.has_dirty() && s.r >= 0;
+  return s;
+}
 
 // Full trace of the receivers order[r0..r1) (or [r0, r1)): writes their words of `bits` (R x W).
 TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, int64_t r0,

@@ -193,7 +193,7 @@ TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t
   RetraceArgs a;
   a.g = m.g;
   a.dirty = m.dirty;
-  a.sphere = dirty_sphere(grid.dirty_view(), grid.has_dirty());
+  a.sphere = dirty_sphere(grid);
   a.pos = d_pos.p;
   a.nrm = d_nrm.p;
   a.dirs = d_dirs.p;

@@ -160,27 +160,14 @@ SDPRT_HD int blocked_by_moved(const GridView& d, V3 org, V3 dir, float tmax, int
   return crossed ? 0 : -1;
 }
 
-// The sphere around the dirty cells' box, in world units: what a receiver's rays must reach to
-// have changed. Shared by the host's and the device's incremental trace.
+// A sphere around the dirty cells, in world units (HostGrid::dirty_bound computes it, on the host,
+// for the host's and the device's incremental trace alike): what a receiver's rays must reach to
+// have changed.
 struct DirtySphere {
   double c[3];
   double r;
   bool any;
 };
-
-SDPRT_HD DirtySphere dirty_sphere(const GridView& dirty, bool any) {
-  DirtySphere s{{0, 0, 0}, 0, any};
-  if (!any) return s;
-  double half2 = 0;
-  for (int a = 0; a < 3; ++a) {
-    const double lo = (double)dirty.origin[a] + (double)dirty.lo[a] * dirty.cell;
-    const double hi = (double)dirty.origin[a] + (double)(dirty.hi[a] + 1) * dirty.cell;
-    s.c[a] = 0.5 * (lo + hi);
-    half2 += 0.25 * (hi - lo) * (hi - lo);
-  }
-  s.r = sqrt(half2);
-  return s;
-}
 
 // A receiver that did not move keeps all its bits when the dirty sphere lies wholly behind its
 // tangent plane, or beyond max_distance (margins far above rounding).
