@@ -179,7 +179,11 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
   auto cone_word = [&](const ConeFilter& c, int w) {
     return c.all ? ~0u : dot_word(c.ax, c.ay, c.az, c.cos_half, true, w);
   };
-  auto popc = [](uint32_t v) { return (uint64_t)__builtin_popcount(v); };
+  auto popc = [](uint32_t v) {  // SWAR: the baseline x86-64 target has no popcnt instruction
+    v = v - ((v >> 1) & 0x55555555u);
+    v = (v & 0x33333333u) + ((v >> 2) & 0x33333333u);
+    return (uint64_t)((((v + (v >> 4)) & 0x0F0F0F0Fu) * 0x01010101u) >> 24);
+  };
   const int nt = thread_count(threads);
   std::vector<std::vector<uint64_t>> changed_by_thread(nt);
   TraceStats total;
