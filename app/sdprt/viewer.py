@@ -503,8 +503,8 @@ class Viewer:
         if rep is not None:
             c = rep.counters
             imgui.text(f"last update: {1000 * rep.seconds:.1f} ms, {rep.rays_traced:,} rays traced")
-            imgui.text(f"  self {c['rays_traced_self']:,}  cross {c['rays_traced_cross']:,}  "
-                       f"(vs moved only {c.get('rays_traced_moved_only', 0):,})")
+            imgui.text(f"  self {c['rays_traced_self']:,}  cross {c['rays_traced_cross']:,}")
+            imgui.text(f"  settled by the moved triangles alone: {c.get('rays_traced_moved_only', 0):,}")
             imgui.text(f"  skipped: clean {c['rays_skipped_clean']:,}  static {c['rays_skipped_static']:,}")
             imgui.text(f"  words uploaded: {p.last_words_uploaded:,}")
         imgui.text(f"full bake: {1000 * pb.full_bake_seconds:.0f} ms, {pb.full_bake_rays:,} rays")
