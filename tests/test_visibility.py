@@ -1,6 +1,7 @@
 """Exactness and accuracy of the CPU visibility backends (issue 3, DESIGN.md invariants 1, 3, 5)."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -83,6 +84,22 @@ def test_vertex_on_plane_is_open(t21):
     assert np.array_equal(r.visible()[centre], x[:, 1] > 0)
 
 
+def numpy_area_weighted_normals(vertices, faces):
+    """mesh.area_weighted_normals' definition in numpy (the package's own version before the core
+    took it over): power-of-two rescale about the centre, cross products, a scatter-add in face
+    order, normalization."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if len(v):
+        c = 0.5 * (v.min(axis=0) + v.max(axis=0))
+        m = float(np.abs(v - c).max())
+        v = np.ldexp(v - c, -math.frexp(m)[1]) if 0 < m < math.inf else v
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    w = np.repeat(fn, 3, axis=0)
+    n = np.stack([np.bincount(f.ravel(), weights=w[:, a], minlength=len(v)) for a in range(3)], axis=1)
+    return M.normalize_normals(n)
+
+
 @pytest.mark.parametrize("scale", [1.0, 1e-150, 1e150])
 def test_area_weighted_normals_of_the_core_are_the_numpy_definition(scale):
     # the same floats, bit for bit: soups with zero-area and repeated faces, isolated vertices,
@@ -93,13 +110,13 @@ def test_area_weighted_normals_of_the_core_are_the_numpy_definition(scale):
         f = rng.integers(0, 180, size=(300, 3)).astype(np.int32)   # vertices 180..199 isolated
         f[:20, 2] = f[:20, 1]                                       # zero-area faces
         f[20:30] = f[30:40]                                         # repeated faces
-        ref = M._area_weighted_normals_numpy(v, f)
+        ref = numpy_area_weighted_normals(v, f)
         got = M.area_weighted_normals(v, f)
         assert np.array_equal(got, ref), trial
         assert not got[180:].any()
     ico = trimesh.creation.icosphere(3)
     assert np.array_equal(M.area_weighted_normals(ico.vertices * scale, ico.faces),
-                          M._area_weighted_normals_numpy(ico.vertices * scale, ico.faces))
+                          numpy_area_weighted_normals(ico.vertices * scale, ico.faces))
     with pytest.raises(ValueError, match="out of range"):
         M.area_weighted_normals(v, np.array([[0, 1, 200]], np.int32))
 

@@ -3,7 +3,6 @@ order (no merging, no reordering), validated, with unit vertex normals."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -70,33 +69,16 @@ def validate_geometry(vertices, faces, what: str = "mesh") -> tuple[np.ndarray, 
 
 
 def area_weighted_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Vertex normals as the sum of the (area-weighted) face normals around each vertex: the
-    same floats as _area_weighted_normals_numpy below, computed in the core (a deforming object
-    needs them at every step; the core is ~10x faster)."""
+    """Vertex normals: at each vertex the sum of the cross products (b - a) x (c - a) of its faces
+    (twice their areas), in face order, normalized (zero where it is zero). The coordinates are
+    first rescaled by a power of two about their centre (exact; no product under- or overflows
+    near 1e-154 or 1e154). Computed in the core (cuda_ext/cpu/normals_cpu.cpp): a deforming object
+    needs them at every step; tests/test_visibility.py holds the same definition in numpy."""
     from . import _core
 
     v = np.ascontiguousarray(vertices, dtype=np.float64).reshape(-1, 3)
     f = np.ascontiguousarray(faces, dtype=np.int32).reshape(-1, 3)
     return _core.area_weighted_normals(v, f)
-
-
-def _area_weighted_normals_numpy(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """The definition, in numpy: sum of the cross products (b - a) x (c - a) at each corner, in
-    face order, after an exact power-of-two rescale about the centre, then normalized."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    if len(v):
-        # Products of two coordinates under- or overflow float64 for meshes near 1e-154 or 1e154;
-        # a power-of-two rescale about the centre is exact and changes no direction.
-        c = 0.5 * (v.min(axis=0) + v.max(axis=0))
-        m = float(np.abs(v - c).max())
-        v = np.ldexp(v - c, -math.frexp(m)[1]) if 0 < m < math.inf else v
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])  # length = 2 * area
-    # scatter-add of the face normals to their corners (bincount: np.add.at is ~20x slower)
-    idx = f.ravel()
-    w = np.repeat(fn, 3, axis=0)
-    n = np.stack([np.bincount(idx, weights=w[:, a], minlength=len(v)) for a in range(3)], axis=1)
-    return normalize_normals(n)
 
 
 def normalize_normals(n: np.ndarray) -> np.ndarray:
