@@ -39,14 +39,18 @@ void require_finite(const T* p, size_t n, const char* what) {
                                   std::to_string(i / 3));
 }
 
-void require_mesh(const In<float, 3>& vertices, const In<int32_t, 3>& faces) {
-  const int64_t nv = (int64_t)vertices.shape(0), nf = (int64_t)faces.shape(0);
-  require_finite(vertices.data(), vertices.size(), "vertices");
+void require_faces(const In<int32_t, 3>& faces, int64_t nv) {
+  const int64_t nf = (int64_t)faces.shape(0);
   const int32_t* f = faces.data();
   for (int64_t i = 0; i < 3 * nf; ++i)
     if (f[i] < 0 || f[i] >= nv)
       throw std::invalid_argument("faces: index " + std::to_string(f[i]) + " at face " + std::to_string(i / 3) +
                                   " is out of range for " + std::to_string(nv) + " vertices");
+}
+
+void require_mesh(const In<float, 3>& vertices, const In<int32_t, 3>& faces) {
+  require_finite(vertices.data(), vertices.size(), "vertices");
+  require_faces(faces, (int64_t)vertices.shape(0));
 }
 
 nb::dict stats_dict(const TraceStats& s) {
@@ -170,12 +174,8 @@ NB_MODULE(_core, m) {
   m.def("area_weighted_normals",
         [](In<double, 3> vertices, In<int32_t, 3> faces) {
           const int64_t nv = (int64_t)vertices.shape(0), nf = (int64_t)faces.shape(0);
+          require_faces(faces, nv);
           const int32_t* f = faces.data();
-          for (int64_t i = 0; i < 3 * nf; ++i)
-            if (f[i] < 0 || f[i] >= nv)
-              throw std::invalid_argument("faces: index " + std::to_string(f[i]) + " at face " +
-                                          std::to_string(i / 3) + " is out of range for " + std::to_string(nv) +
-                                          " vertices");
           double* out = new double[3 * (size_t)std::max<int64_t>(nv, 1)];
           nb::capsule owner(out, [](void* p) noexcept { delete[] (double*)p; });
           {
