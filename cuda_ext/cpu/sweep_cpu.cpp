@@ -243,9 +243,9 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
   for (int c = 0; c < 6; ++c) {
     const int kz = c >> 1;
     const float sign = (c & 1) ? -1.f : 1.f;
-    int kx = kz + 1 == 3 ? 0 : kz + 1, ky = kx + 1 == 3 ? 0 : kx + 1;
-    if (sign < 0.f) std::swap(kx, ky);
-    const int perm[3] = {kx, ky, kz};
+    // the class's axes as make_ray picks them, for the direction sign * e_kz (as for all its nodes)
+    const SweepFrame fr = make_sweep_frame(V3{kz == 0 ? sign : 0.f, kz == 1 ? sign : 0.f, kz == 2 ? sign : 0.f}, INFINITY);
+    const int perm[3] = {fr.ray.kx, fr.ray.ky, fr.ray.kz};
     std::vector<float> key(n_faces);
     for (int64_t t = 0; t < n_faces; ++t) {
       const float* p = tri_.data() + 9 * t;
@@ -337,7 +337,10 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         }
       }
       const int64_t ncell = any ? nx * ny : 0;
-      s.start.assign(ncell + 1 + 3, 0u);  // + three spare counters (kSpare)
+      // each cell's count then end, and past them three spare counters (start[spare + j]) for the
+      // cells a triangle of the 2 x 2 fast path does not cover
+      s.start.assign(ncell + 1 + 3, 0u);
+      const size_t spare = (size_t)ncell + 1;
       if (any) {
         // a triangle's box is a min and max of its corners in cell units, less or more the padding
         // (the rounding here is ~2^-11 cell at 4096 cells, the padding 1/64 cell)
@@ -352,8 +355,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         // counts of its cells
         boxes(BoxJob{corner, depth_ids_.data() + (size_t)c * nf, nf, f.ray.sx, f.ray.sy, f.sign, x0, y0, inv, padc,
                      (int32_t)nx, (int32_t)ny, s.rec.data(), s.rect.data(), bounded ? s.hmin.data() : nullptr});
-        uint32_t* cnt = s.start.data() + 1;
-        const size_t spare0 = (size_t)ncell;  // cnt[ncell..ncell + 2]: start[ncell + 1..ncell + 3]
+        uint32_t* cnt = s.start.data() + 1;  // cell c's count in start[c + 1]
         for (int64_t i = 0; i < nf; ++i) {
           const int32_t* rc = s.rect.data() + 4 * i;
           if (rc[2] - rc[0] <= 1 && rc[3] - rc[1] <= 1) {
@@ -362,8 +364,8 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
             // the one just before it (a cell counted twice in a row would)
             const uint32_t ox = rc[2] > rc[0], oy = rc[3] > rc[1];
             const size_t c00 = (size_t)rc[1] * nx + rc[0];
-            const size_t c10 = ox ? c00 + 1 : spare0, c01 = oy ? c00 + nx : spare0 + 1;
-            const size_t c11 = (ox & oy) ? c00 + nx + 1 : spare0 + 2;
+            const size_t c10 = ox ? c00 + 1 : spare - 1, c01 = oy ? c00 + nx : spare;
+            const size_t c11 = (ox & oy) ? c00 + nx + 1 : spare + 1;
             cnt[c00] += 1;
             cnt[c10] += 1;
             cnt[c01] += 1;
@@ -381,13 +383,12 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         }
         for (int64_t i = 0; i < ncell; ++i) s.start[i + 1] += s.start[i];
         const size_t n_entries = s.start[ncell];
-        for (int j = 1; j <= 3; ++j) s.start[ncell + j] = (uint32_t)n_entries;  // the spare slot, for writes not kept
+        for (int j = 0; j < 3; ++j) s.start[spare + j] = (uint32_t)n_entries;  // now heads at the spare slot
         if (s.entries.size() < n_entries + 1) s.entries.resize(n_entries + 1);  // + a slot for writes not kept
         my_entries += (int64_t)n_entries;
         // `start` is left holding each cell's end, and the cell before's end is its start
         uint32_t* head = s.start.data();
         Entry* out = s.entries.data();
-        const size_t sp = (size_t)ncell + 1;
         for (int64_t i = 0; i < nf; ++i) {
           const int32_t* rc = s.rect.data() + 4 * i;
           const Entry e = s.rec[i];
@@ -398,8 +399,8 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
             const size_t c00 = (size_t)rc[1] * nx + rc[0];
             // a cell it does not cover is a spare head, each its own, that always points at the
             // spare slot: no head waits on another, and no branch on a coin toss the predictor loses
-            const size_t c10 = ox ? c00 + 1 : sp, c01 = oy ? c00 + nx : sp + 1;
-            const size_t c11 = (ox & oy) ? c00 + nx + 1 : sp + 2;
+            const size_t c10 = ox ? c00 + 1 : spare, c01 = oy ? c00 + nx : spare + 1;
+            const size_t c11 = (ox & oy) ? c00 + nx + 1 : spare + 2;
             out[head[c00]++] = e;
             out[head[c10]] = e;
             head[c10] += ox;
