@@ -147,38 +147,47 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
   std::vector<V3> dirf(in.n_dirs);
   for (int k = 0; k < in.n_dirs; ++k)
     dirf[k] = V3{(float)in.dirs[3 * k], (float)in.dirs[3 * k + 1], (float)in.dirs[3 * k + 2]};
-  // the nodes by coordinate: a receiver's rules are applied to 32 nodes at a time, as bit masks,
-  // with the arithmetic of in_front and cone_may_reach (the same products and sums, in order)
-  std::vector<double> dx(in.n_dirs), dy(in.n_dirs), dz(in.n_dirs);
+  auto valid_bits = [&](int w) {  // the word's bits that are nodes
+    const int n = min_(in.n_dirs - 32 * w, 32);
+    return n == 32 ? ~0u : (1u << n) - 1u;
+  };
+  // A receiver's rules as bit masks of 32 nodes: in_front and cone_may_reach (trace.h) for each
+  // node of the word, two at a time in SSE2 with their products summed in their order (a product
+  // does not depend on the order of its factors), so the same bits.
+#if defined(__SSE2__)
+  // the nodes by coordinate, padded to whole words with zero directions: in no hemisphere, so
+  // whatever the cone says of them is masked by the hemisphere bits
+  std::vector<double> dx(32 * (size_t)W, 0.0), dy(32 * (size_t)W, 0.0), dz(32 * (size_t)W, 0.0);
   for (int k = 0; k < in.n_dirs; ++k) dx[k] = in.dirs[3 * k], dy[k] = in.dirs[3 * k + 1], dz[k] = in.dirs[3 * k + 2];
-  // (padded to whole words with zero directions, which are in no hemisphere and no cone)
-  const int n_pad = 32 * W;
-  dx.resize(n_pad, 0.0), dy.resize(n_pad, 0.0), dz.resize(n_pad, 0.0);
-  // bit k - 32 w of ((a x[k] + b y[k]) + c z[k]) > t (ge: >= t) over the word's 32 nodes
+  // bit j of ((a x + b y) + c z) > t (or >= t) over the word's nodes
   auto dot_word = [&](double a, double b, double c, double t, bool ge, int w) {
     const int k0 = 32 * w;
     uint32_t f = 0;
-#if defined(__SSE2__)
     const __m128d A = _mm_set1_pd(a), B = _mm_set1_pd(b), C = _mm_set1_pd(c), T = _mm_set1_pd(t);
     for (int j = 0; j < 32; j += 2) {
       const __m128d v = _mm_add_pd(_mm_add_pd(_mm_mul_pd(A, _mm_loadu_pd(&dx[k0 + j])), _mm_mul_pd(B, _mm_loadu_pd(&dy[k0 + j]))),
                                    _mm_mul_pd(C, _mm_loadu_pd(&dz[k0 + j])));
       f |= (uint32_t)_mm_movemask_pd(ge ? _mm_cmpge_pd(v, T) : _mm_cmpgt_pd(v, T)) << j;
     }
-#else
-    for (int j = 0; j < 32; ++j) {
-      const double v = (a * dx[k0 + j] + b * dy[k0 + j]) + c * dz[k0 + j];
-      f |= (uint32_t)(ge ? v >= t : v > t) << j;
-    }
-#endif
     return f;
   };
-  // in_front's n[0] x[0] + ..., and cone_may_reach's x[0] ax + ...: the same products (a product
-  // does not depend on the order of its factors) summed in the same order
   auto front_word = [&](const double* n, int w) { return dot_word(n[0], n[1], n[2], 0.0, false, w); };
   auto cone_word = [&](const ConeFilter& c, int w) {
     return c.all ? ~0u : dot_word(c.ax, c.ay, c.az, c.cos_half, true, w);
   };
+#else
+  auto front_word = [&](const double* n, int w) {
+    uint32_t f = 0;
+    for (int k = 32 * w; k < min_(in.n_dirs, 32 * w + 32); ++k) f |= (uint32_t)in_front(n, in.dirs + 3 * k) << (k & 31);
+    return f;
+  };
+  auto cone_word = [&](const ConeFilter& c, int w) {
+    if (c.all) return ~0u;
+    uint32_t f = 0;
+    for (int k = 32 * w; k < min_(in.n_dirs, 32 * w + 32); ++k) f |= (uint32_t)cone_may_reach(c, in.dirs + 3 * k) << (k & 31);
+    return f;
+  };
+#endif
   auto popc = [](uint32_t v) {  // SWAR: the baseline x86-64 target has no popcnt instruction
     v = v - ((v >> 1) & 0x55555555u);
     v = (v & 0x33333333u) + ((v >> 2) & 0x33333333u);
@@ -226,11 +235,10 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
       if (full) near.build(tracer.g, o, n, ex);
       const ConeFilter cone = make_cone_filter(o, sphere.c, sphere.r);
       for (int w = 0; w < W; ++w) {
-        const int k0 = 32 * w, k1 = min_(in.n_dirs, k0 + 32);
-        const uint32_t valid = k1 - k0 == 32 ? ~0u : (1u << (k1 - k0)) - 1u;
+        const int k0 = 32 * w;
         const uint32_t old = bits[(size_t)r * W + w];
         const uint32_t F = front_word(n, w), M = m ? m[w] : ~0u;
-        st.rays_skipped_hemisphere += popc(valid & ~F);
+        st.rays_skipped_hemisphere += popc(valid_bits(w) & ~F);
         st.rays_skipped_mask += popc(F & ~M);
         // a ray the mask stops is 0; one behind the receiver keeps its bit (0 from any bake)
         uint32_t word = full ? 0u : old & ~(F & ~M);

@@ -54,8 +54,9 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
 
 // Incremental trace after grid.update(): receivers flagged in `moved` are traced in full, the
 // others only along rays that cross a dirty cell, first against the moved triangles alone, which
-// settle the rays that were open and those they block (include/sdprt/trace.h, blocked_by_moved). Bits are updated in place; the flat indices of
-// the words that changed are appended to `changed` in increasing order.
+// settle the rays that were open and those they block (include/sdprt/trace.h, blocked_by_moved).
+// Bits are updated in place; the flat indices of the words that changed are appended to `changed`
+// in increasing order.
 TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t* moved, int64_t r0,
                         int64_t r1, uint32_t* bits, std::vector<uint64_t>* changed, int threads);
 
