@@ -150,7 +150,8 @@ def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend:
         rf = full.bake_full(1.0)
         full_s = time.perf_counter() - t0
         # the fastest exact rebake of the same visibility: the sweep over the whole moved state as one
-        # mesh (for `rigid`, the scene's own full bake traces the rays between objects on the grid)
+        # mesh (for `rigid`, the scene's own full bake traces each object's self-visibility and then
+        # its rays between objects, by the sweep or the grid as the cost model picks)
         wv = np.concatenate([o.world_vertices(1.0) for o in scene.objects])
         wf = np.concatenate([o.faces + b for o, b in zip(scene.objects, np.cumsum([0] + [o.n_vertices for o in scene.objects]))])
         wn = np.concatenate([o.local_normals(1.0) @ o.transform(1.0)[:3, :3].T for o in scene.objects])
