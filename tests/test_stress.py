@@ -111,6 +111,8 @@ def _cpu_equals_brute(v, f, n, x, receivers=None, max_distance=math.inf):
     b, sb = V.trace_cpu(v, f, n, x, method="brute", receivers=receivers, max_distance=max_distance, progress=False)
     assert np.array_equal(a, b), f"{popcount(a ^ b)} bits differ between cpu and brute"
     assert sa["rays_traced"] == sb["rays_traced"]
+    c, _ = V.trace_cpu(v, f, n, x, method="beam", receivers=receivers, max_distance=max_distance, progress=False)
+    assert np.array_equal(c, b), f"{popcount(c ^ b)} bits differ between beams and brute"
     return a
 
 
@@ -209,6 +211,8 @@ def test_no_ray_escapes_a_closed_cube_through_edges_vertices_or_grazing(rotated)
         traced += s["rays_traced"]
         brute, _ = V.trace_cpu(verts, f, nrm, d, receivers=recv, method="brute", progress=False)
         assert np.array_equal(bits, brute)
+        beam, _ = V.trace_cpu(verts, f, nrm, d, receivers=recv, method="beam", progress=False)
+        assert np.array_equal(beam, brute)
     assert traced > 50_000
     assert escaped == 0, f"{escaped} of {traced} rays escaped the closed cube"
 

@@ -64,6 +64,7 @@ nb::dict stats_dict(const TraceStats& s) {
   d["cells_visited"] = s.cells_visited;
   d["words_changed"] = s.words_changed;
   d["triangle_repeats_skipped"] = s.tri_repeats;
+  d["beam_nodes_visited"] = s.beam_nodes;
   return d;
 }
 
@@ -195,7 +196,8 @@ NB_MODULE(_core, m) {
           Method me;
           if (method == "grid") me = Method::Grid;
           else if (method == "brute") me = Method::Brute;
-          else throw std::invalid_argument("method must be 'grid' or 'brute', not '" + method + "'");
+          else if (method == "beam") me = Method::Beam;
+          else throw std::invalid_argument("method must be 'grid', 'beam' or 'brute', not '" + method + "'");
           TraceStats s;
           {
             nb::gil_scoped_release release;

@@ -99,6 +99,7 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
                      int64_t n_faces, const int32_t* objects, float cell_size, int threads) {
   const double t_start = now();
   const int nt = thread_count(threads);
+  bvh_ready_ = false;
   n_vertices_ = n_vertices;
   n_faces_ = n_faces;
   verts_.assign(vertices, vertices + 3 * n_vertices);
@@ -469,6 +470,14 @@ void HostGrid::rebuild_table(size_t min_cells) {
   }
 }
 
+const HostBvh& HostGrid::bvh(int threads) const {
+  if (!bvh_ready_) {
+    bvh_.build(tri_.data(), n_faces_, objects(), threads);
+    bvh_ready_ = true;
+  }
+  return bvh_;
+}
+
 int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads) {
   if (n_vertices != n_vertices_) throw std::invalid_argument("update: vertex count changed (" + std::to_string(n_vertices) + " != " + std::to_string(n_vertices_) + ")");
   const int nt = thread_count(threads);
@@ -491,6 +500,7 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     if (vmoved[f[0]] || vmoved[f[1]] || vmoved[f[2]]) moved.push_back((int32_t)t);
   }
   if (moved.empty()) return 0;
+  bvh_ready_ = false;
   const GridView g = view();
   const int64_t m = (int64_t)moved.size();
   // (cell, triangle) pairs of the moved triangles at their current positions, each binned within

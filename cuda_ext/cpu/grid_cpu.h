@@ -5,6 +5,8 @@
 #pragma once
 #include <sdprt/grid.h>
 
+#include "beam_cpu.h"
+
 #include <string>
 #include <vector>
 
@@ -67,6 +69,10 @@ class HostGrid {
   uint64_t entries() const;
   void box(int* lo, int* hi) const;
 
+  // The bounding volume hierarchy of the triangles as they are now, for beams (beam_cpu.h): built
+  // on first use after a build or an update that moved something. Ask outside parallel regions.
+  const HostBvh& bvh(int threads) const;
+
   // Vertex positions currently binned (float32, V x 3).
   const std::vector<float>& positions() const { return verts_; }
 
@@ -112,6 +118,8 @@ class HostGrid {
   int dlo_[3] = {0, 0, 0}, dhi_[3] = {-1, -1, -1};
 
   GridBuildStats stats_;
+  mutable HostBvh bvh_;
+  mutable bool bvh_ready_ = false;
 };
 
 // Chessboard distance (capped at kMaxSkip) to the nearest zero cell, recomputed over the cells

@@ -23,6 +23,7 @@ void TraceStats::add(const TraceStats& o) {
   cells_visited += o.cells_visited;
   words_changed += o.words_changed;
   tri_repeats += o.tri_repeats;
+  beam_nodes += o.beam_nodes;
 }
 
 namespace {
@@ -83,10 +84,150 @@ struct RayTracer {
   }
 };
 
+// Receivers that trace all their rays, in clusters of up to 32 with one exclude, close in space,
+// each cluster's rays node by node as beams (beam_cpu.h). Sorts rs.
+// Sorts receivers by the object they exclude, then along a Z-order curve over their box (whatever
+// order the caller gave), so that runs of them are compact and their beams narrow.
+void z_order(std::vector<int64_t>& rs, const float* pos, const int32_t* exclude) {
+  if (rs.size() < 2) return;
+  float lo[3] = {INFINITY, INFINITY, INFINITY}, hi[3] = {-INFINITY, -INFINITY, -INFINITY};
+  for (int64_t r : rs)
+    for (int a = 0; a < 3; ++a) lo[a] = min_(lo[a], pos[3 * r + a]), hi[a] = max_(hi[a], pos[3 * r + a]);
+  auto spread = [](uint64_t v) {  // 10 bits to every third of 30
+    v &= 0x3ff;
+    v = (v | (v << 16)) & 0x30000ff;
+    v = (v | (v << 8)) & 0x300f00f;
+    v = (v | (v << 4)) & 0x30c30c3;
+    v = (v | (v << 2)) & 0x9249249;
+    return v;
+  };
+  std::vector<std::pair<std::pair<int32_t, uint64_t>, int64_t>> key(rs.size());
+  for (size_t j = 0; j < rs.size(); ++j) {
+    uint64_t code = 0;
+    for (int a = 0; a < 3; ++a) {
+      const float ext = hi[a] - lo[a];
+      const double u = ext > 0.f ? ((double)pos[3 * rs[j] + a] - lo[a]) / ext : 0.0;
+      code |= spread((uint64_t)std::min(1023.0, std::max(0.0, u * 1023.0))) << a;
+    }
+    key[j] = {{exclude ? exclude[rs[j]] : -1, code}, rs[j]};
+  }
+  std::sort(key.begin(), key.end());
+  for (size_t j = 0; j < rs.size(); ++j) rs[j] = key[j].second;
+}
+
+std::vector<int64_t> beam_clusters(std::vector<int64_t>& rs, const Receivers& in) {
+  z_order(rs, in.pos, in.exclude);
+  std::vector<int64_t> cl;
+  for (size_t j = 0; j < rs.size(); ++j) {
+    const int ex = in.exclude ? in.exclude[rs[j]] : -1;
+    if (cl.empty() || (int64_t)j - cl.back() == 32 || ex != (in.exclude ? in.exclude[rs[cl.back()]] : -1))
+      cl.push_back((int64_t)j);
+  }
+  cl.push_back((int64_t)rs.size());
+  return cl;
+}
+
+std::vector<SweepFrame> node_frames(const std::vector<V3>& dirf, float tmax) {
+  std::vector<SweepFrame> f(dirf.size());
+  for (size_t k = 0; k < dirf.size(); ++k) f[k] = make_sweep_frame(dirf[k], tmax);
+  return f;
+}
+
+// The rays `todo` (n x W words) of the receivers at origins org[0..n), n <= 32, one exclude:
+// `open` (n x W) gets the bits of those no triangle blocks.
+void trace_cluster(const HostGrid& grid, const HostBvh& bvh, const std::vector<SweepFrame>& frames, const V3* org,
+                   int n, int exclude, const uint32_t* todo, int W, uint32_t* open, TraceCounters& cnt,
+                   uint64_t& beam_nodes) {
+  float M = bvh.max_coord();
+  for (int j = 0; j < n; ++j) M = max_(M, max_(max_(absf(org[j].x), absf(org[j].y)), absf(org[j].z)));
+  const float pad = beam_pad(M);
+  std::fill(open, open + (size_t)n * W, 0u);
+  Beam b;
+  std::fill(b.X, b.X + 32, NAN);
+  std::fill(b.Y, b.Y + 32, NAN);
+  std::fill(b.H, b.H + 32, NAN);
+  int idx[32];
+  BeamCounters bc;
+  for (int k = 0; k < (int)frames.size(); ++k) {
+    const int w = k >> 5;
+    const uint32_t bit = bit_mask(k);
+    const SweepFrame& f = frames[k];
+    b.n = 0;
+    for (int j = 0; j < n; ++j) {
+      if (!(todo[(size_t)j * W + w] & bit)) continue;
+      sweep_project(f, &org[j].x, b.X[b.n], b.Y[b.n], b.H[b.n]);
+      b.ray[b.n] = sweep_ray(f, org[j]);
+      idx[b.n++] = j;
+    }
+    if (!b.n) continue;
+    for (int i = b.n; i < 32; ++i) b.X[i] = b.Y[i] = b.H[i] = NAN;
+    b.f = f;
+    const uint32_t occ = beam_occluded(bvh, grid.triangles(), grid.objects(), grid.n_faces(), b, exclude, pad, bc);
+    for (int i = 0; i < b.n; ++i)
+      if (!((occ >> i) & 1u)) open[(size_t)idx[i] * W + w] |= bit;
+  }
+  cnt.tri_tests += bc.tri_tests;
+  beam_nodes += bc.nodes_visited;
+}
+
+// Whole trace by beams: the receivers order[r0..r1) in clusters.
+TraceStats trace_beams(const HostGrid& grid, const Receivers& in, int64_t r0, int64_t r1, uint32_t* bits,
+                       int threads) {
+  const int W = words_per_vertex(in.n_dirs);
+  std::vector<V3> dirf(in.n_dirs);
+  for (int k = 0; k < in.n_dirs; ++k)
+    dirf[k] = V3{(float)in.dirs[3 * k], (float)in.dirs[3 * k + 1], (float)in.dirs[3 * k + 2]};
+  const std::vector<SweepFrame> frames = node_frames(dirf, in.tmax);
+  std::vector<int64_t> rs;
+  for (int64_t i = r0; i < r1; ++i) rs.push_back(in.order ? in.order[i] : i);
+  const std::vector<int64_t> cl = beam_clusters(rs, in);
+  const HostBvh& bvh = grid.bvh(threads);
+  TraceStats total;
+#pragma omp parallel num_threads(thread_count(threads))
+  {
+    TraceStats st;
+    TraceCounters cnt;
+    std::vector<uint32_t> todo(32 * (size_t)W), open(32 * (size_t)W);
+    V3 org[32];
+    const int64_t n_cl = (int64_t)cl.size() - 1;
+#pragma omp for schedule(dynamic, 1) nowait
+    for (int64_t c = 0; c < n_cl; ++c) {
+      const int n = (int)(cl[c + 1] - cl[c]);
+      for (int j = 0; j < n; ++j) {
+        const int64_t r = rs[cl[c] + j];
+        const double* nr = in.nrm + 3 * r;
+        org[j] = receiver_origin(in.pos + 3 * r, nr, in.scale);
+        const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
+        for (int w = 0; w < W; ++w) {
+          uint32_t t = 0;
+          for (int k = 32 * w; k < min_(in.n_dirs, 32 * w + 32); ++k) {
+            if (!in_front(nr, in.dirs + 3 * k)) { ++st.rays_skipped_hemisphere; continue; }
+            if (m && !get_bit(m, k)) { ++st.rays_skipped_mask; continue; }
+            ++st.rays_traced;
+            t |= bit_mask(k);
+          }
+          todo[(size_t)j * W + w] = t;
+        }
+      }
+      const int ex = in.exclude ? in.exclude[rs[cl[c]]] : -1;
+      trace_cluster(grid, bvh, frames, org, n, ex, todo.data(), W, open.data(), cnt, st.beam_nodes);
+      for (int j = 0; j < n; ++j) {
+        const int64_t r = rs[cl[c] + j];
+        std::copy(open.data() + (size_t)j * W, open.data() + (size_t)(j + 1) * W, bits + (size_t)r * W);
+      }
+    }
+    st.tri_tests = cnt.tri_tests;
+#pragma omp critical
+    total.add(st);
+  }
+  return total;
+}
+
 }  // namespace
 
 TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, int64_t r0,
                       int64_t r1, uint32_t* bits, int threads) {
+  if (method == Method::Beam) return trace_beams(grid, in, r0, r1, bits, threads);
   const int W = words_per_vertex(in.n_dirs);
   const RayTracer tracer{grid.view(), method, (uint32_t)grid.n_faces()};
   const GridView& g = tracer.g;
@@ -193,6 +334,18 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     v = (v & 0x33333333u) + ((v >> 2) & 0x33333333u);
     return (uint64_t)((((v + (v >> 4)) & 0x0F0F0F0Fu) * 0x01010101u) >> 24);
   };
+  // The receivers that moved trace all their rays (in front, and that the mask lets through): in
+  // clusters, by beams. The others, one by one, only what the dirty cells can have changed.
+  std::vector<int64_t> full_rs;
+  if (moved)
+    for (int64_t i = r0; i < r1; ++i) {
+      const int64_t r = in.order ? in.order[i] : i;
+      if (moved[r]) full_rs.push_back(r);
+    }
+  const std::vector<int64_t> clusters = beam_clusters(full_rs, in);
+  const int64_t n_clusters = (int64_t)clusters.size() - 1;
+  const HostBvh* bvh = full_rs.empty() ? nullptr : &grid.bvh(threads);
+  const std::vector<SweepFrame> frames = full_rs.empty() ? std::vector<SweepFrame>() : node_frames(dirf, in.tmax);
   const int nt = thread_count(threads);
   std::vector<std::vector<uint64_t>> changed_by_thread(nt);
   TraceStats total;
@@ -201,12 +354,45 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     TraceStats st;
     TraceCounters cnt;
     std::vector<uint64_t>& mine = changed_by_thread[omp_get_thread_num()];
-    NearField near;
-    // dynamic: the receivers that moved (all their rays) cluster, and would load one thread
-#pragma omp for schedule(dynamic, 16)
+    std::vector<uint32_t> todo, open;
+    V3 org[32];
+#pragma omp for schedule(dynamic, 1) nowait
+    for (int64_t c = 0; c < n_clusters; ++c) {
+      const int n = (int)(clusters[c + 1] - clusters[c]);
+      todo.resize(32 * (size_t)W);
+      open.resize(32 * (size_t)W);
+      for (int j = 0; j < n; ++j) {
+        const int64_t r = full_rs[clusters[c] + j];
+        const double* nr = in.nrm + 3 * r;
+        const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
+        org[j] = receiver_origin(in.pos + 3 * r, nr, in.scale);
+        for (int w = 0; w < W; ++w) {
+          const uint32_t F = front_word(nr, w), M = m ? m[w] : ~0u;
+          st.rays_skipped_hemisphere += popc(valid_bits(w) & ~F);
+          st.rays_skipped_mask += popc(F & ~M);
+          st.rays_traced += popc(F & M);
+          todo[(size_t)j * W + w] = F & M;
+        }
+      }
+      const int ex = in.exclude ? in.exclude[full_rs[clusters[c]]] : -1;
+      trace_cluster(grid, *bvh, frames, org, n, ex, todo.data(), W, open.data(), cnt, st.beam_nodes);
+      for (int j = 0; j < n; ++j) {
+        const int64_t r = full_rs[clusters[c] + j];
+        for (int w = 0; w < W; ++w) {
+          const uint32_t word = open[(size_t)j * W + w];
+          if (word != bits[(size_t)r * W + w]) {
+            bits[(size_t)r * W + w] = word;
+            ++st.words_changed;
+            mine.push_back((uint64_t)r * W + w);
+          }
+        }
+      }
+    }
+    // dynamic: the receivers near the dirty cells cluster, and would load one thread
+#pragma omp for schedule(dynamic, 16) nowait
     for (int64_t i = r0; i < r1; ++i) {
       const int64_t r = in.order ? in.order[i] : i;
-      const bool full = moved && moved[r];
+      if (moved && moved[r]) continue;  // traced above
       const double* n = in.nrm + 3 * r;
       const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
       auto skip_receiver = [&]() {  // none of its rays can have changed: count them by rule
@@ -220,19 +406,16 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
         st.rays_skipped_mask += front - open;
         st.rays_skipped_clean += open;
       };
-      if (!full && !any_dirty) {
+      if (!any_dirty) {
         skip_receiver();
         continue;
       }
       const V3 o = receiver_origin(in.pos + 3 * r, n, in.scale);
-      if (!full && dirty_out_of_reach(sphere, o, n, in.tmax)) {
+      if (dirty_out_of_reach(sphere, o, n, in.tmax)) {
         skip_receiver();
         continue;
       }
       const int ex = in.exclude ? in.exclude[r] : -1;
-      // a receiver that moved traces all its rays: worth gathering its near field; the others trace
-      // a few rays each, through the cells that changed
-      if (full) near.build(tracer.g, o, n, ex);
       const ConeFilter cone = make_cone_filter(o, sphere.c, sphere.r);
       for (int w = 0; w < W; ++w) {
         const int k0 = 32 * w;
@@ -241,35 +424,27 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
         st.rays_skipped_hemisphere += popc(valid_bits(w) & ~F);
         st.rays_skipped_mask += popc(F & ~M);
         // a ray the mask stops is 0; one behind the receiver keeps its bit (0 from any bake)
-        uint32_t word = full ? 0u : old & ~(F & ~M);
-        uint32_t todo = F & M;
-        if (!full) {
-          const uint32_t C = cone_word(cone, w);
-          st.rays_skipped_clean += popc(todo & ~C);
-          todo &= C;
-        }
-        for (; todo; todo &= todo - 1) {
+        uint32_t word = old & ~(F & ~M);
+        const uint32_t C = cone_word(cone, w);
+        st.rays_skipped_clean += popc(F & M & ~C);
+        for (uint32_t todo = F & M & C; todo; todo &= todo - 1) {
           const int k = k0 + __builtin_ctz(todo);
-          if (!full) {
-            // the moved triangles first: an open ray needs nothing else (only they can block it
-            // now), a blocked one is done if one of them blocks it still
-            const int h = blocked_by_moved(dirty, o, dirf[k], in.tmax, ex, cnt);
-            if (h < 0) {
-              ++st.rays_skipped_clean;
-              continue;
-            }
-            if (h || (old & bit_mask(k))) {
-              ++st.rays_traced;
-              ++st.rays_moved_only;
-              if (h) word &= ~bit_mask(k);
-              continue;
-            }
+          // the moved triangles first: an open ray needs nothing else (only they can block it
+          // now), a blocked one is done if one of them blocks it still
+          const int h = blocked_by_moved(dirty, o, dirf[k], in.tmax, ex, cnt);
+          if (h < 0) {
+            ++st.rays_skipped_clean;
+            continue;
+          }
+          if (h || (old & bit_mask(k))) {
+            ++st.rays_traced;
+            ++st.rays_moved_only;
+            if (h) word &= ~bit_mask(k);
+            continue;
           }
           ++st.rays_traced;
           const RayPre ray = make_ray(o, dirf[k], in.tmax);
-          const bool occ = full ? near.occludes(tracer.g, ray, dirf[k], cnt) ||
-                                      occluded_grid_ray(tracer.g, ray, o, dirf[k], in.tmax, ex, near.box, cnt)
-                                : occluded_grid_ray(tracer.g, ray, o, dirf[k], in.tmax, ex, nullptr, cnt);
+          const bool occ = occluded_grid_ray(tracer.g, ray, o, dirf[k], in.tmax, ex, nullptr, cnt);
           if (occ) word &= ~bit_mask(k);
           else word |= bit_mask(k);
         }

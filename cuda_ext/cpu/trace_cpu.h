@@ -35,10 +35,13 @@ struct TraceStats {
   uint64_t cells_visited = 0;
   uint64_t words_changed = 0;
   uint64_t tri_repeats = 0;  // tests saved by the mailbox
+  uint64_t beam_nodes = 0;   // nodes of the hierarchy the beams visited
   void add(const TraceStats& o);
 };
 
-enum class Method { Brute, Grid };
+// Grid: ray by ray through the hash grid; Beam: receivers in clusters, each node's rays of a
+// cluster together through the triangles' hierarchy (beam_cpu.h). The same bits.
+enum class Method { Brute, Grid, Beam };
 
 // The sphere of the grid's dirty cells (HostGrid::dirty_bound), as the incremental traces use it.
 inline DirtySphere dirty_sphere(const HostGrid& g) {
