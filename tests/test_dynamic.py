@@ -428,23 +428,25 @@ def test_benchmark_motions_step_to_the_full_bake(motion):
         incremental.run(mesh, fractions=(0.05,), t=7, log=lambda *_: None, motion="wobble")
 
 
-def test_cost_model_sweeps_a_spinning_cow_and_grids_a_small_moon():
-    # the cost model in a step: spot turning on the spot (all its receivers moved, few occluders
-    # around it) has its rays between objects traced by the sweep; the default scene's small moon
-    # (a few hundred receivers, the bunny and ground to bin) by the grid; cross="grid" never sweeps
+def test_cost_model_sweeps_a_big_ball_over_a_small_slab_and_beams_a_small_moon():
+    # the cost model in a step: a finely meshed ball moving over a 12-triangle slab (all its
+    # receivers moved, almost nothing to bin) has its rays between objects traced by the sweep; the
+    # default scene's small moon (a few hundred receivers, the bunny and ground to bin) by beams;
+    # cross="grid" never sweeps; all give the same bits
     x, w = designs.load(9)
-    spin = load_scene("spin")
-    d = DynamicScene(spin, x, w)
-    d.bake_full(spin.frame_time(0))
-    rep = d.step(spin.frame_time(1))
+    objs = [still("slab", trimesh.creation.box((1.0, 0.05, 1.0))),
+            translated("ball", trimesh.creation.icosphere(5, radius=0.3), lambda t: [0.1 * t, 0.4, 0.0])]
+    d = DynamicScene(Scripted(objs), x, w)
+    d.bake_full(0)
+    rep = d.step(1)
     assert rep.counters["cross_sweeps"] == 1
-    spot = [o.name for o in spin.objects].index("spot")
-    assert rep.by_object[spot]["rays_traced_cross"] > 0 and rep.by_object[spot]["rays_skipped_clean"] == 0
+    assert rep.by_object[1]["rays_traced_cross"] > 0 and rep.by_object[1]["rays_skipped_clean"] == 0
+    g = DynamicScene(Scripted(objs), x, w, cross="grid")
+    g.bake_full(0)
+    assert g.step(1).counters["cross_sweeps"] == 0
+    assert np.array_equal(g.bits(), d.bits())
     default = load_scene("default")
     d = DynamicScene(default, x, w)
     d.bake_full(default.frame_time(0))
     rep = d.step(default.frame_time(1))
     assert rep.counters["cross_sweeps"] == 0 and rep.counters["rays_traced_cross"] > 0
-    g = DynamicScene(spin, x, w, cross="grid")
-    g.bake_full(spin.frame_time(0))
-    assert g.step(spin.frame_time(1)).counters["cross_sweeps"] == 0

@@ -8,14 +8,15 @@ the object (a rotated design is again a design), so the light for o is sampled a
     S_o  self-visibility: o's rays against o's own triangles, traced in o's local frame. Rigid
          motion leaves it untouched; deformation retraces only what can have changed.
     C_o  cross-visibility: o's rays (only those with S_o = 1) against every other object's
-         triangles, traced in world space over one spatial hash grid of all objects; from
-         scratch, by the sweep over the other objects' triangles where that costs less (`cross`).
+         triangles, traced in world space over one spatial hash grid of all objects (on the
+         host by beams through its hierarchy of triangles); from scratch, by the sweep over the
+         other objects' triangles where that costs less (`cross`).
 
 A full bake and an incremental step compute S and C with the same arithmetic on the same
 float32 inputs (geometry relative to fixed centres taken at t = 0), so incremental equals full,
 bit for bit. An incremental step re-bins only the triangles that moved (their cells are the dirty
-cells), retraces every ray of a receiver that moved, and, of the others, only the rays that cross a
-dirty cell. Every skip is counted."""
+cells), retraces every ray of a receiver that moved (by beams, cuda_ext/include/sdprt/beam.h), and,
+of the others, only the rays that cross a dirty cell. Every skip is counted."""
 
 from __future__ import annotations
 
@@ -37,10 +38,11 @@ COUNTERS = ("rays_traced_self", "rays_traced_cross", "rays_traced_moved_only", "
 REBAKE_FRACTION = 0.5
 
 # The cost model that picks, per object, how its cross rays are traced from scratch (both give the
-# same bits): the grid costs about GRID_RAY_NS per ray; the sweep SWEEP_BIN_NS per (node, occluding
-# triangle) for its 2D grids plus SWEEP_RAY_NS per ray. Thread-nanoseconds, measured on the 2-core
-# development VM (bench/incremental.py, sdprt bench); only their ratios matter.
-GRID_RAY_NS, SWEEP_BIN_NS, SWEEP_RAY_NS = 500.0, 22.0, 120.0
+# same bits): beams over the world grid's triangles cost about BEAM_RAY_NS per ray; the sweep
+# SWEEP_BIN_NS per (node, occluding triangle) for its 2D grids plus SWEEP_RAY_NS per ray.
+# Thread-nanoseconds, measured on the 2-core development VM over the cross rays of the shipped
+# scenes and bench/incremental.py's (beams 21-280 a ray, most 60-250); only their ratios matter.
+BEAM_RAY_NS, SWEEP_BIN_NS, SWEEP_RAY_NS = 150.0, 22.0, 35.0
 
 
 def _popcount(bits: np.ndarray) -> int:
@@ -89,7 +91,7 @@ class DynamicScene:
     def __init__(self, scene, points=None, weights=None, max_distance: float | None = None,
                  threads: int = 0, backend: str = "cpu", cross: str = "auto"):
         """cross: how rays between objects are traced from scratch on the host: "auto" (the cost
-        model), "grid" or "sweep"; the bits are the same."""
+        model), "grid" (the world grid's triangles, by beams) or "sweep"; the bits are the same."""
         from . import _core
 
         if cross not in ("auto", "grid", "sweep"):
@@ -148,7 +150,8 @@ class DynamicScene:
         if self.backend == "cuda":  # a retrace in which every receiver moved is a full trace
             return self._core.cuda_retrace(g, pos, nrm, dirs, bits, None, 0, len(pos), tmax, scale, exclude, mask,
                                            order)[0]
-        return self._core.trace(g, pos, nrm, dirs, bits, 0, len(pos), tmax, scale, exclude, mask, "grid",
+        # on the host by beams: receivers in clusters, through the grid's hierarchy of its triangles
+        return self._core.trace(g, pos, nrm, dirs, bits, 0, len(pos), tmax, scale, exclude, mask, "beam",
                                 self.threads, order)
 
     def _self_trace(self, i, g, lp, ln, bits) -> dict:
@@ -170,8 +173,8 @@ class DynamicScene:
 
     def _cross_by_sweep(self, i: int, moved: np.ndarray | None = None) -> bool:
         """Are object i's cross rays (those of its `moved` receivers; all, when None) cheaper
-        traced by a sweep of all its receivers over the other objects' triangles than one by one
-        over the world grid? (Host only.)"""
+        traced by a sweep of all its receivers over the other objects' triangles than by beams
+        over the world grid's? (Host only.)"""
         if self.backend == "cuda" or self.cross == "grid":
             return False
         if self.cross == "sweep":
@@ -180,7 +183,7 @@ class DynamicScene:
         open_rays = _popcount(st.self_bits)  # the grid traces the rays self-visibility leaves open
         rays = open_rays if moved is None else _popcount(st.self_bits[moved])
         others = len(self._face_object) - self.objects[i].n_faces
-        return len(self.points) * others * SWEEP_BIN_NS + open_rays * SWEEP_RAY_NS < rays * GRID_RAY_NS
+        return len(self.points) * others * SWEEP_BIN_NS + open_rays * SWEEP_RAY_NS < rays * BEAM_RAY_NS
 
     def _cross_sweep(self, i: int, allpos: np.ndarray) -> dict:
         """Object i's cross-visibility from scratch by the sweep: its receivers, the rays its

@@ -128,6 +128,9 @@ def patch(mesh, fraction: float, seed: int = 0) -> np.ndarray:
     return np.unique(mesh.faces[patch_faces(mesh, fraction, seed)].ravel())
 
 
+REPEATS = 3  # steps and bakes per row, of which the median is reported
+
+
 def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend: str = "cpu",
         motion: str = "bulge") -> list[dict]:
     x, w = designs.load(t)
@@ -144,20 +147,30 @@ def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend:
             raise ValueError(f"motion must be 'bulge' or 'rigid', not {motion!r}")
         inc = DynamicScene(scene, x, w, backend=backend)
         inc.bake_full(0.0)
-        step = inc.step(1.0)
+        # the median of REPEATS steps of the same motion, back and forth (0 -> 1 -> 0 ... -> 1), and
+        # of REPEATS full bakes: one step of ~50 ms wanders by 30% on a busy machine
+        steps = [inc.step(float((i + 1) % 2)) for i in range(2 * (REPEATS // 2) + 1)]
+        step = steps[0]
+        step_s = float(np.median([s.seconds for s in steps]))
         full = DynamicScene(scene, x, w, backend=backend)
-        t0 = time.perf_counter()
-        rf = full.bake_full(1.0)
-        full_s = time.perf_counter() - t0
+        times = []
+        for _ in range(REPEATS):
+            t0 = time.perf_counter()
+            rf = full.bake_full(1.0)
+            times.append(time.perf_counter() - t0)
+        full_s = float(np.median(times))
         # the fastest exact rebake of the same visibility: the sweep over the whole moved state as one
         # mesh (for `rigid`, the scene's own full bake traces each object's self-visibility and then
         # its rays between objects, by the sweep or the grid as the cost model picks)
         wv = np.concatenate([o.world_vertices(1.0) for o in scene.objects])
         wf = np.concatenate([o.faces + b for o, b in zip(scene.objects, np.cumsum([0] + [o.n_vertices for o in scene.objects]))])
         wn = np.concatenate([o.local_normals(1.0) @ o.transform(1.0)[:3, :3].T for o in scene.objects])
-        t0 = time.perf_counter()
-        trace_sweep(wv, wf, wn, x, progress=False)
-        sweep_s = time.perf_counter() - t0
+        times = []
+        for _ in range(REPEATS):
+            t0 = time.perf_counter()
+            trace_sweep(wv, wf, wn, x, progress=False)
+            times.append(time.perf_counter() - t0)
+        sweep_s = float(np.median(times))
         if motion == "bulge":
             moved_tris = int(step.counters["triangles_moved"])
         # the rays of the receivers that moved, which the update retraces whatever else it skips (the
@@ -171,11 +184,11 @@ def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend:
             floor = int(np.count_nonzero(n1[moved] @ x.T > 0))
         row = {"mesh": mesh.name, "backend": backend, "motion": motion, "fraction": f, "faces": mesh.n_faces,
                "triangles_moved": moved_tris,
-               "moved_fraction": moved_tris / mesh.n_faces, "step_ms": 1e3 * step.seconds,
-               "full_ms": 1e3 * full_s, "sweep_ms": 1e3 * sweep_s, "cost_ratio_sweep_ms": step.seconds / sweep_s, "step_rays": step.rays_traced, "full_rays": rf.rays_traced,
+               "moved_fraction": moved_tris / mesh.n_faces, "step_ms": 1e3 * step_s,
+               "full_ms": 1e3 * full_s, "sweep_ms": 1e3 * sweep_s, "cost_ratio_sweep_ms": step_s / sweep_s, "step_rays": step.rays_traced, "full_rays": rf.rays_traced,
                "rays_skipped_clean": int(step.counters["rays_skipped_clean"]),
                "dirty_cells": int(step.counters["dirty_cells"]),
-               "cost_ratio_ms": step.seconds / full_s, "cost_ratio_rays": step.rays_traced / max(1, rf.rays_traced),
+               "cost_ratio_ms": step_s / full_s, "cost_ratio_rays": step.rays_traced / max(1, rf.rays_traced),
                "moved_receiver_rays": floor, "floor_ratio_rays": floor / max(1, rf.rays_traced),
                "bits_equal": bool(np.array_equal(inc.bits(), full.bits()))}
         rows.append(row)
