@@ -283,6 +283,7 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
   const int W = words_per_vertex(in.n_dirs);
   const RayTracer tracer{grid.view(), Method::Grid, (uint32_t)grid.n_faces()};
   const GridView dirty = grid.dirty_view();
+  const GridView dirty_old = grid.dirty_old_view();
   const DirtySphere sphere = dirty_sphere(grid);
   const bool any_dirty = sphere.any;
   std::vector<V3> dirf(in.n_dirs);
@@ -436,7 +437,9 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
             ++st.rays_skipped_clean;
             continue;
           }
-          if (h || (old & bit_mask(k))) {
+          // blocked before and by no moved triangle now: if none blocked it before either, a
+          // triangle that stayed did, and still does (the same floats, the same test)
+          if (h || (old & bit_mask(k)) || blocked_by_moved(dirty_old, o, dirf[k], in.tmax, ex, cnt) != 1) {
             ++st.rays_traced;
             ++st.rays_moved_only;
             if (h) word &= ~bit_mask(k);
