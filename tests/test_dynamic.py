@@ -255,6 +255,45 @@ def test_open_rays_of_still_receivers_meet_only_the_moved_triangles():
         assert np.array_equal(d.bits(), full.bits()), f"step {t}"
 
 
+def test_still_receivers_trace_in_full_only_what_the_moved_object_blocked_before_and_not_now():
+    # a ball passes under a still roof, over a still sheet: a ray of the sheet the roof blocks is
+    # blocked whatever the ball does, so it is traced in full only where the ball blocked it
+    # before the step and does not block it after. The count of full traces is exactly that set,
+    # computed here from the ball alone, before and after (the same floats: the scene's own world
+    # coordinates)
+    from sdprt import _core
+    from sdprt import visibility as V
+
+    x, w = designs.load(9)
+    sheet = trimesh.creation.box((3, 0.05, 3)).subdivide().subdivide().subdivide()
+    roof = trimesh.creation.box((1.2, 0.05, 1.2)).apply_translation((0, 1.2, 0))
+    ball = trimesh.creation.icosphere(2, radius=0.25)
+    scene = Scripted([still("sheet", sheet), still("roof", roof),
+                      translated("ball", ball, lambda t: [-0.3 + 0.3 * t, 0.5, 0.0])])
+    d = DynamicScene(scene, x, w, cross="grid")
+    d.bake_full(0)
+
+    def blocked_by_ball(st_sheet, ball_pos):
+        g = _core.Grid(ball_pos, np.asarray(ball.faces, np.int32), None, 0.0, 1)
+        b = np.zeros_like(st_sheet.self_bits)
+        _core.trace(g, st_sheet.world_pos, st_sheet.world_nrm, d.directions(0), b, 0, len(b), d._tmax_world(),
+                    V.offset_scale(st_sheet.world_pos), None, st_sheet.self_bits, "grid", 1, None)
+        front = (st_sheet.world_nrm @ d.directions(0).T) > 0
+        return V.unpack_bits(st_sheet.self_bits, len(x)) & front & ~V.unpack_bits(b, len(x))
+
+    for t in range(1, 4):
+        before = blocked_by_ball(d.states[0], d.states[2].world_pos.copy())
+        rep = d.step(t)
+        after = blocked_by_ball(d.states[0], d.states[2].world_pos)
+        s = rep.by_object[0]
+        expected = int((before & ~after).sum())
+        assert expected > 0
+        assert s["rays_traced_cross"] - s["rays_traced_moved_only"] == expected, (t, s, expected)
+        full = DynamicScene(scene, x, w)
+        full.bake_full(t)
+        assert np.array_equal(d.bits(), full.bits()), f"step {t}"
+
+
 @pytest.mark.parametrize("seed", range(3))
 def test_dirty_sphere_holds_what_moved_and_no_more_than_its_box(seed):
     # the sphere the retrace filters by (a Ritter sphere of the dirty cells, or their box's when

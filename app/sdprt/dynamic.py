@@ -16,7 +16,9 @@ A full bake and an incremental step compute S and C with the same arithmetic on 
 float32 inputs (geometry relative to fixed centres taken at t = 0), so incremental equals full,
 bit for bit. An incremental step re-bins only the triangles that moved (their cells are the dirty
 cells), retraces every ray of a receiver that moved (by beams, cuda_ext/include/sdprt/beam.h), and,
-of the others, only the rays that cross a dirty cell. Every skip is counted."""
+of the others, only the rays toward the dirty cells, first against the moved triangles alone, now
+and before the move, tracing in full only a ray they blocked before and do not block now
+(cuda_ext/cpu/trace_cpu.h, retrace_host). Every skip is counted."""
 
 from __future__ import annotations
 
@@ -56,8 +58,8 @@ def _add(total: dict, s: dict, kind: str, per_object: dict | None = None) -> Non
         d["rays_skipped_self_occluded"] += s["rays_skipped_mask"]
         d["rays_skipped_clean"] += s["rays_skipped_clean"]
         # of the rays traced: those of receivers that stayed that the moved triangles alone settle
-        # (open before and not blocked by them, or blocked by them: cuda_ext/include/sdprt/trace.h,
-        # blocked_by_moved)
+        # (open before and not blocked by them, blocked by them, or, on the host, blocked before
+        # by what did not move: cuda_ext/cpu/trace_cpu.h, retrace_host)
         d["rays_traced_moved_only"] += s.get("rays_moved_only", 0)
 
 

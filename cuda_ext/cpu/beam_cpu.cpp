@@ -96,10 +96,14 @@ bool far_side_may_hit(const Beam& b, const FrameRange& r, uint32_t m) {
 }  // namespace
 
 uint32_t beam_occluded(const HostBvh& bvh, const float* tri, const int32_t* tri_object, int64_t n_faces,
-                       const Beam& beam, int exclude, float pad, BeamCounters& cnt) {
+                       const Beam& beam, int exclude, float pad, BeamCounters& cnt, uint32_t rays,
+                       uint32_t* tested) {
+  uint32_t met = 0;
+  if (tested) *tested = 0;
   if (beam.n <= 0 || bvh.n_leaves() == 0) return 0;
   const SweepFrame& f = beam.f;
-  uint32_t active = beam.n == 32 ? ~0u : (1u << beam.n) - 1u, occluded = 0;
+  uint32_t active = (beam.n == 32 ? ~0u : (1u << beam.n) - 1u) & rays, occluded = 0;
+  if (!active) return 0;
   const int64_t leaves = bvh.n_leaves();
   struct Item {
     int64_t node;
@@ -131,6 +135,7 @@ uint32_t beam_occluded(const HostBvh& bvh, const float* tri, const int32_t* tri_
       for (uint32_t k = rays_in_range(beam, r, pad, m & ~hit); k; k &= k - 1) {
         const int i = __builtin_ctz(k);
         ++cnt.tri_tests;
+        met |= 1u << i;
         if (hit_any(beam.ray[i], p)) hit |= 1u << i;
       }
     }
@@ -140,6 +145,7 @@ uint32_t beam_occluded(const HostBvh& bvh, const float* tri, const int32_t* tri_
       if (!active) break;
     }
   }
+  if (tested) *tested = met;
   return occluded;
 }
 

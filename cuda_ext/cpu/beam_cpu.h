@@ -53,8 +53,11 @@ struct BeamCounters {
 
 // The rays of the beam that some triangle counting as an occluder for `exclude` blocks (a bit
 // mask). tri, tri_object: the triangles the hierarchy was built over. pad: beam_pad of the largest
-// coordinate magnitude of the triangles and the origins.
+// coordinate magnitude of the triangles and the origins. Only the rays of `rays` are traced;
+// tested (when given) gets those that met some triangle's test: the others cannot be hit by any
+// of these triangles.
 uint32_t beam_occluded(const HostBvh& bvh, const float* tri, const int32_t* tri_object, int64_t n_faces,
-                       const Beam& beam, int exclude, float pad, BeamCounters& cnt);
+                       const Beam& beam, int exclude, float pad, BeamCounters& cnt, uint32_t rays = ~0u,
+                       uint32_t* tested = nullptr);
 
 }  // namespace sdprt

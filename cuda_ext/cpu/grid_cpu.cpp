@@ -405,14 +405,14 @@ GridView HostGrid::dirty_view() const {
   return g;
 }
 
-GridView HostGrid::dirty_old_view() const {
-  GridView g = dirty_view();
-  g.start = dirty_old_start_.data();
-  g.count = dirty_old_count_.data();
-  g.tri_index = dirty_old_pool_.data();
-  g.tri = old_tri_.data();
-  g.tri_object = has_objects_ ? old_obj_.data() : nullptr;
-  return g;
+HostGrid::Moved HostGrid::moved_triangles(bool old, int threads) const {
+  const int i = old ? 1 : 0;
+  const int32_t* obj = has_objects_ ? moved_obj_.data() : nullptr;
+  if (!moved_bvh_ready_[i]) {
+    moved_bvh_[i].build(moved_tri_[i].data(), (int64_t)moved_.size(), obj, threads);
+    moved_bvh_ready_[i] = true;
+  }
+  return Moved{moved_tri_[i].data(), obj, (int64_t)moved_.size(), &moved_bvh_[i]};
 }
 
 void HostGrid::clear_dirty() {
@@ -423,11 +423,11 @@ void HostGrid::clear_dirty() {
   dirty_start_.assign(16, 0u);
   dirty_count_.assign(16, 0u);
   dirty_pool_.clear();
-  dirty_old_start_.assign(16, 0u);
-  dirty_old_count_.assign(16, 0u);
-  dirty_old_pool_.clear();
-  old_tri_.clear();
-  old_obj_.clear();
+  moved_.clear();
+  moved_tri_[0].clear();
+  moved_tri_[1].clear();
+  moved_obj_.clear();
+  moved_bvh_ready_[0] = moved_bvh_ready_[1] = false;
   dirty_mask_ = 15;
   dsr_ = -1.0;
   for (int a = 0; a < 3; ++a) dlo_[a] = 0, dhi_[a] = -1;
@@ -543,16 +543,20 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   };
   // the cells each moved triangle leaves: binned as it was (old positions, old ranges)
   std::vector<KeyTri> rem = bin([&](int64_t i) { return tri_range_.data() + 6 * (size_t)moved[i]; });
-  // their corners as they were, for the rays they blocked before (dirty_old_view)
-  old_tri_.resize(9 * (size_t)m);
-  old_obj_.assign(has_objects_ ? m : 0, 0);
+  // their corners as they were, for the rays they blocked before (moved_triangles)
+  moved_ = moved;
+  moved_tri_[1].resize(9 * (size_t)m);
+  moved_obj_.assign(has_objects_ ? m : 0, 0);
   for (int64_t i = 0; i < m; ++i) {
-    std::copy(tri_.data() + 9 * (size_t)moved[i], tri_.data() + 9 * (size_t)moved[i] + 9, old_tri_.data() + 9 * i);
-    if (has_objects_) old_obj_[i] = tri_object_[moved[i]];
+    std::copy(tri_.data() + 9 * (size_t)moved[i], tri_.data() + 9 * (size_t)moved[i] + 9, moved_tri_[1].data() + 9 * i);
+    if (has_objects_) moved_obj_[i] = tri_object_[moved[i]];
   }
   // the cells it enters
   std::memcpy(verts_.data(), vertices, sizeof(float) * 3 * n_vertices);
   fill_triangles(moved.data(), m, threads);
+  moved_tri_[0].resize(9 * (size_t)m);
+  for (int64_t i = 0; i < m; ++i)
+    std::copy(tri_.data() + 9 * (size_t)moved[i], tri_.data() + 9 * (size_t)moved[i] + 9, moved_tri_[0].data() + 9 * i);
   std::vector<int32_t> new_range(6 * m);
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int64_t i = 0; i < m; ++i) {
@@ -671,13 +675,7 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   // receiver that stayed can only be blocked now by one of these (trace.h, blocked_by_moved)
   dirty_pool_.resize(ins.size());
   for (size_t j = 0; j < ins.size(); ++j) dirty_pool_[j] = ins[j].tri;
-  // and the moved triangles that left it or stayed in it (rem is sorted by cell too), as indices
-  // into old_tri_ (moved is sorted by triangle)
-  dirty_old_start_.assign((size_t)dirty_mask_ + 1, 0u);
-  dirty_old_count_.assign((size_t)dirty_mask_ + 1, 0u);
-  dirty_old_pool_.resize(rem.size());
-  for (size_t j = 0; j < rem.size(); ++j)
-    dirty_old_pool_[j] = (uint32_t)(std::lower_bound(moved.begin(), moved.end(), (int32_t)rem[j].tri) - moved.begin());
+
   for (int a = 0; a < 3; ++a) dlo_[a] = INT32_MAX, dhi_[a] = INT32_MIN;
   for (size_t c = 0; c < nd; ++c) {
     int xyz[3];
@@ -687,8 +685,6 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     dirty_table_[h] = dirty_keys_[c];
     dirty_start_[h] = (uint32_t)ib[c];
     dirty_count_[h] = (uint32_t)(ib[c + 1] - ib[c]);
-    dirty_old_start_[h] = (uint32_t)rb[c];
-    dirty_old_count_[h] = (uint32_t)(rb[c + 1] - rb[c]);
     for (int a = 0; a < 3; ++a) dlo_[a] = std::min(dlo_[a], xyz[a]), dhi_[a] = std::max(dhi_[a], xyz[a]);
   }
   build_dirty_distance(threads);

@@ -52,9 +52,6 @@ class HostGrid {
   // listing the moved triangles now in it (a cell they only left lists none); the box of the view
   // is their bounding box.
   GridView dirty_view() const;
-  // The same cells, each listing the moved triangles that were in it before the update, at their
-  // old corners (a copy, indexed by the view's own triangle ids): what blocked a ray before.
-  GridView dirty_old_view() const;
   bool has_dirty() const { return !dirty_keys_.empty(); }
   // A sphere holding every dirty cell whole (world units; r < 0 when there are none): the smaller
   // of the box's and a Ritter sphere of the cells, so that fewer receivers and rays are in reach.
@@ -75,6 +72,16 @@ class HostGrid {
   // The bounding volume hierarchy of the triangles as they are now, for beams (beam_cpu.h): built
   // on first use after a build or an update that moved something. Ask outside parallel regions.
   const HostBvh& bvh(int threads) const;
+
+  // The triangles the last update moved, as they are now (old = false) or as they were before it:
+  // their corners (9 floats each, in triangle order), objects (nullptr: one object) and hierarchy.
+  struct Moved {
+    const float* tri;
+    const int32_t* objects;
+    int64_t count;
+    const HostBvh* bvh;
+  };
+  Moved moved_triangles(bool old, int threads) const;
 
   // Vertex positions currently binned (float32, V x 3).
   const std::vector<float>& positions() const { return verts_; }
@@ -115,9 +122,11 @@ class HostGrid {
   int dolo_[3] = {0, 0, 0}, ddims_[3] = {0, 0, 0};
   std::vector<uint64_t> dirty_table_;
   std::vector<uint32_t> dirty_start_, dirty_count_, dirty_pool_;  // per slot of dirty_table_
-  std::vector<uint32_t> dirty_old_start_, dirty_old_count_, dirty_old_pool_;  // the same, before
-  std::vector<float> old_tri_;      // the moved triangles' corners before the update (9 each)
-  std::vector<int32_t> old_obj_;    // and their objects
+  std::vector<int32_t> moved_;                       // the triangles the last update moved
+  std::vector<float> moved_tri_[2];                    // their corners now [0] and before [1]
+  std::vector<int32_t> moved_obj_;                     // their objects
+  mutable HostBvh moved_bvh_[2];
+  mutable bool moved_bvh_ready_[2] = {false, false};
   uint32_t dirty_mask_ = 0;
   double dsc_[3] = {0, 0, 0}, dsr_ = -1.0;  // dirty_bound()
   void bound_dirty();

@@ -281,9 +281,6 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
 TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t* moved, int64_t r0,
                         int64_t r1, uint32_t* bits, std::vector<uint64_t>* changed, int threads) {
   const int W = words_per_vertex(in.n_dirs);
-  const RayTracer tracer{grid.view(), Method::Grid, (uint32_t)grid.n_faces()};
-  const GridView dirty = grid.dirty_view();
-  const GridView dirty_old = grid.dirty_old_view();
   const DirtySphere sphere = dirty_sphere(grid);
   const bool any_dirty = sphere.any;
   std::vector<V3> dirf(in.n_dirs);
@@ -336,7 +333,8 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     return (uint64_t)((((v + (v >> 4)) & 0x0F0F0F0Fu) * 0x01010101u) >> 24);
   };
   // The receivers that moved trace all their rays (in front, and that the mask lets through): in
-  // clusters, by beams. The others, one by one, only what the dirty cells can have changed.
+  // clusters, by beams. The others only what the moved triangles can have changed, also in
+  // clusters (the processing order, Z-order from the callers), by beams against those triangles.
   std::vector<int64_t> full_rs;
   if (moved)
     for (int64_t i = r0; i < r1; ++i) {
@@ -345,23 +343,46 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     }
   const std::vector<int64_t> clusters = beam_clusters(full_rs, in);
   const int64_t n_clusters = (int64_t)clusters.size() - 1;
-  const HostBvh* bvh = full_rs.empty() ? nullptr : &grid.bvh(threads);
-  const std::vector<SweepFrame> frames = full_rs.empty() ? std::vector<SweepFrame>() : node_frames(dirf, in.tmax);
   const int nt = thread_count(threads);
   std::vector<std::vector<uint64_t>> changed_by_thread(nt);
-  TraceStats total;
+  std::vector<TraceStats> stats(nt);
+  auto record = [&](std::vector<uint64_t>& mine, TraceStats& st, int64_t r, int w, uint32_t word) {
+    if (word == bits[(size_t)r * W + w]) return;
+    bits[(size_t)r * W + w] = word;
+    ++st.words_changed;
+    mine.push_back((uint64_t)r * W + w);
+  };
+  // a still receiver none of whose rays can have changed: its rays counted by rule
+  auto skip_receiver = [&](TraceStats& st, const double* n, const uint32_t* m) {
+    uint64_t front = 0, open = 0;
+    for (int w = 0; w < W; ++w) {
+      const uint32_t F = front_word(n, w);
+      front += popc(F);
+      open += popc(F & (m ? m[w] : ~0u));
+    }
+    st.rays_skipped_hemisphere += (uint64_t)in.n_dirs - front;
+    st.rays_skipped_mask += front - open;
+    st.rays_skipped_clean += open;
+  };
+  std::vector<uint8_t> reach(r1 > r0 ? r1 - r0 : 0, 0);
+  const HostBvh* bvh = nullptr;
+  std::vector<SweepFrame> frames;
+  const auto need_beams = [&]() {
+    if (bvh) return;
+    bvh = &grid.bvh(threads);
+    frames = node_frames(dirf, in.tmax);
+  };
+  if (!full_rs.empty()) need_beams();
 #pragma omp parallel num_threads(nt)
   {
-    TraceStats st;
+    TraceStats& st = stats[omp_get_thread_num()];
     TraceCounters cnt;
     std::vector<uint64_t>& mine = changed_by_thread[omp_get_thread_num()];
-    std::vector<uint32_t> todo, open;
+    std::vector<uint32_t> todo(32 * (size_t)W), open(32 * (size_t)W);
     V3 org[32];
 #pragma omp for schedule(dynamic, 1) nowait
     for (int64_t c = 0; c < n_clusters; ++c) {
       const int n = (int)(clusters[c + 1] - clusters[c]);
-      todo.resize(32 * (size_t)W);
-      open.resize(32 * (size_t)W);
       for (int j = 0; j < n; ++j) {
         const int64_t r = full_rs[clusters[c] + j];
         const double* nr = in.nrm + 3 * r;
@@ -377,93 +398,139 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
       }
       const int ex = in.exclude ? in.exclude[full_rs[clusters[c]]] : -1;
       trace_cluster(grid, *bvh, frames, org, n, ex, todo.data(), W, open.data(), cnt, st.beam_nodes);
-      for (int j = 0; j < n; ++j) {
-        const int64_t r = full_rs[clusters[c] + j];
-        for (int w = 0; w < W; ++w) {
-          const uint32_t word = open[(size_t)j * W + w];
-          if (word != bits[(size_t)r * W + w]) {
-            bits[(size_t)r * W + w] = word;
-            ++st.words_changed;
-            mine.push_back((uint64_t)r * W + w);
-          }
-        }
-      }
+      for (int j = 0; j < n; ++j)
+        for (int w = 0; w < W; ++w) record(mine, st, full_rs[clusters[c] + j], w, open[(size_t)j * W + w]);
     }
-    // dynamic: the receivers near the dirty cells cluster, and would load one thread
-#pragma omp for schedule(dynamic, 16) nowait
+    // which still receivers the dirty cells can reach (dynamic: they cluster near the cells)
+#pragma omp for schedule(dynamic, 64) nowait
     for (int64_t i = r0; i < r1; ++i) {
       const int64_t r = in.order ? in.order[i] : i;
-      if (moved && moved[r]) continue;  // traced above
+      if (moved && moved[r]) continue;
       const double* n = in.nrm + 3 * r;
-      const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
-      auto skip_receiver = [&]() {  // none of its rays can have changed: count them by rule
-        uint64_t front = 0, open = 0;
-        for (int w = 0; w < W; ++w) {
-          const uint32_t F = front_word(n, w);
-          front += popc(F);
-          open += popc(F & (m ? m[w] : ~0u));
-        }
-        st.rays_skipped_hemisphere += (uint64_t)in.n_dirs - front;
-        st.rays_skipped_mask += front - open;
-        st.rays_skipped_clean += open;
-      };
-      if (!any_dirty) {
-        skip_receiver();
-        continue;
-      }
-      const V3 o = receiver_origin(in.pos + 3 * r, n, in.scale);
-      if (dirty_out_of_reach(sphere, o, n, in.tmax)) {
-        skip_receiver();
-        continue;
-      }
-      const int ex = in.exclude ? in.exclude[r] : -1;
-      const ConeFilter cone = make_cone_filter(o, sphere.c, sphere.r);
-      for (int w = 0; w < W; ++w) {
-        const int k0 = 32 * w;
-        const uint32_t old = bits[(size_t)r * W + w];
-        const uint32_t F = front_word(n, w), M = m ? m[w] : ~0u;
-        st.rays_skipped_hemisphere += popc(valid_bits(w) & ~F);
-        st.rays_skipped_mask += popc(F & ~M);
-        // a ray the mask stops is 0; one behind the receiver keeps its bit (0 from any bake)
-        uint32_t word = old & ~(F & ~M);
-        const uint32_t C = cone_word(cone, w);
-        st.rays_skipped_clean += popc(F & M & ~C);
-        for (uint32_t todo = F & M & C; todo; todo &= todo - 1) {
-          const int k = k0 + __builtin_ctz(todo);
-          // the moved triangles first: an open ray needs nothing else (only they can block it
-          // now), a blocked one is done if one of them blocks it still
-          const int h = blocked_by_moved(dirty, o, dirf[k], in.tmax, ex, cnt);
-          if (h < 0) {
-            ++st.rays_skipped_clean;
-            continue;
-          }
-          // blocked before and by no moved triangle now: if none blocked it before either, a
-          // triangle that stayed did, and still does (the same floats, the same test)
-          if (h || (old & bit_mask(k)) || blocked_by_moved(dirty_old, o, dirf[k], in.tmax, ex, cnt) != 1) {
-            ++st.rays_traced;
-            ++st.rays_moved_only;
-            if (h) word &= ~bit_mask(k);
-            continue;
-          }
-          ++st.rays_traced;
-          const RayPre ray = make_ray(o, dirf[k], in.tmax);
-          const bool occ = occluded_grid_ray(tracer.g, ray, o, dirf[k], in.tmax, ex, nullptr, cnt);
-          if (occ) word &= ~bit_mask(k);
-          else word |= bit_mask(k);
-        }
-        if (word != old) {
-          bits[(size_t)r * W + w] = word;
-          ++st.words_changed;
-          mine.push_back((uint64_t)r * W + w);
-        }
-      }
+      if (any_dirty && !dirty_out_of_reach(sphere, receiver_origin(in.pos + 3 * r, n, in.scale), n, in.tmax))
+        reach[i - r0] = 1;
+      else
+        skip_receiver(st, n, in.mask ? in.mask + (size_t)r * W : nullptr);
     }
-    st.tri_tests = cnt.tri_tests;
-    st.cells_visited = cnt.cells_visited;
-    st.tri_repeats = cnt.tri_repeats;
-#pragma omp critical
-    total.add(st);
+    st.tri_tests += cnt.tri_tests;
+    st.cells_visited += cnt.cells_visited;
   }
+  // the still receivers in reach, in the processing order, in clusters of up to 32 with one exclude
+  std::vector<int64_t> still;
+  for (int64_t i = r0; i < r1; ++i)
+    if (reach[i - r0]) still.push_back(in.order ? in.order[i] : i);
+  std::vector<int64_t> sc;
+  for (size_t j = 0; j < still.size(); ++j) {
+    const int ex = in.exclude ? in.exclude[still[j]] : -1;
+    if (sc.empty() || (int64_t)j - sc.back() == 32 || ex != (in.exclude ? in.exclude[still[sc.back()]] : -1))
+      sc.push_back((int64_t)j);
+  }
+  sc.push_back((int64_t)still.size());
+  const int64_t n_still = (int64_t)sc.size() - 1;
+  if (n_still > 0) {
+    need_beams();
+    const GridView g = grid.view();
+    const HostGrid::Moved now = grid.moved_triangles(false, threads);
+    const HostGrid::Moved before = grid.moved_triangles(true, threads);
+    const float M_tri = max_(bvh->max_coord(), before.bvh->max_coord());
+#pragma omp parallel num_threads(nt)
+    {
+      TraceStats& st = stats[omp_get_thread_num()];
+      std::vector<uint64_t>& mine = changed_by_thread[omp_get_thread_num()];
+      std::vector<uint32_t> cand(32 * (size_t)W), word(32 * (size_t)W), oldw(32 * (size_t)W);
+      std::vector<uint32_t> per_node(32 * (size_t)W);
+      V3 org[32];
+      Beam b;
+      std::fill(b.X, b.X + 32, NAN);
+      std::fill(b.Y, b.Y + 32, NAN);
+      std::fill(b.H, b.H + 32, NAN);
+      int idx[32];
+      BeamCounters bc;
+      TraceCounters cnt;
+#pragma omp for schedule(dynamic, 1) nowait
+      for (int64_t c = 0; c < n_still; ++c) {
+        const int n = (int)(sc[c + 1] - sc[c]);
+        float M = M_tri;
+        for (int j = 0; j < n; ++j) {
+          const int64_t r = still[sc[c] + j];
+          const double* nr = in.nrm + 3 * r;
+          const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
+          org[j] = receiver_origin(in.pos + 3 * r, nr, in.scale);
+          M = max_(M, max_(max_(absf(org[j].x), absf(org[j].y)), absf(org[j].z)));
+          const ConeFilter cone = make_cone_filter(org[j], sphere.c, sphere.r);
+          for (int w = 0; w < W; ++w) {
+            const uint32_t old = bits[(size_t)r * W + w];
+            const uint32_t F = front_word(nr, w), Mk = m ? m[w] : ~0u, C = cone_word(cone, w);
+            st.rays_skipped_hemisphere += popc(valid_bits(w) & ~F);
+            st.rays_skipped_mask += popc(F & ~Mk);
+            st.rays_skipped_clean += popc(F & Mk & ~C);
+            cand[(size_t)j * W + w] = F & Mk & C;
+            oldw[(size_t)j * W + w] = old;
+            // a ray the mask stops is 0; one behind the receiver keeps its bit (0 from any bake)
+            word[(size_t)j * W + w] = old & ~(F & ~Mk);
+          }
+        }
+        const float pad = beam_pad(M);
+        const int ex = in.exclude ? in.exclude[still[sc[c]]] : -1;
+        // per node, the receivers with a ray to look at (most nodes have none)
+        std::fill(per_node.begin(), per_node.end(), 0u);
+        for (int j = 0; j < n; ++j)
+          for (int w = 0; w < W; ++w)
+            for (uint32_t q = cand[(size_t)j * W + w]; q; q &= q - 1) per_node[32 * w + __builtin_ctz(q)] |= 1u << j;
+        for (int k = 0; k < in.n_dirs; ++k) {
+          if (!per_node[k]) continue;
+          const int w = k >> 5;
+          const uint32_t bit = bit_mask(k);
+          const SweepFrame& f = frames[k];
+          b.n = 0;
+          uint32_t was_open = 0;
+          for (uint32_t q = per_node[k]; q; q &= q - 1) {
+            const int j = __builtin_ctz(q);
+            sweep_project(f, &org[j].x, b.X[b.n], b.Y[b.n], b.H[b.n]);
+            b.ray[b.n] = sweep_ray(f, org[j]);
+            if (oldw[(size_t)j * W + w] & bit) was_open |= 1u << b.n;
+            idx[b.n++] = j;
+          }
+          if (!b.n) continue;
+          for (int i = b.n; i < 32; ++i) b.X[i] = b.Y[i] = b.H[i] = NAN;
+          b.f = f;
+          const uint32_t all = b.n == 32 ? ~0u : (1u << b.n) - 1u;
+          // The moved triangles first: a ray they block now is blocked; an open ray they do not
+          // block stays open (nothing else changed); a blocked one stays blocked unless they blocked
+          // it before (else a triangle that stayed did, and still does): only then is it traced in
+          // full. The same floats under the same test as every trace.
+          uint32_t met_now = 0, met_before = 0;
+          const uint32_t hit = beam_occluded(*now.bvh, now.tri, now.objects, now.count, b, ex, pad, bc, all, &met_now);
+          const uint32_t ask = all & ~hit & ~was_open;
+          const uint32_t hit_before =
+              ask ? beam_occluded(*before.bvh, before.tri, before.objects, before.count, b, ex, pad, bc, ask, &met_before)
+                  : 0u;
+          // those few, scattered, go one by one through the grid
+          uint32_t blocked = 0;
+          for (uint32_t q = hit_before; q; q &= q - 1) {
+            const int i = __builtin_ctz(q);
+            if (occluded_grid_ray(g, b.ray[i], org[idx[i]], dirf[k], in.tmax, ex, nullptr, cnt)) blocked |= 1u << i;
+          }
+          const uint32_t met = met_now | met_before;
+          st.rays_traced += popc(met);
+          st.rays_moved_only += popc(met & ~hit_before);
+          st.rays_skipped_clean += popc(all & ~met);
+          for (int i = 0; i < b.n; ++i) {
+            uint32_t& wd = word[(size_t)idx[i] * W + w];
+            if ((hit >> i) & 1u) wd &= ~bit;
+            else if ((hit_before >> i) & 1u) wd = ((blocked >> i) & 1u) ? (wd & ~bit) : (wd | bit);
+          }
+        }
+        for (int j = 0; j < n; ++j)
+          for (int w = 0; w < W; ++w) record(mine, st, still[sc[c] + j], w, word[(size_t)j * W + w]);
+      }
+      st.tri_tests += bc.tri_tests + cnt.tri_tests;
+      st.cells_visited += cnt.cells_visited;
+      st.beam_nodes += bc.nodes_visited;
+    }
+  }
+  TraceStats total;
+  for (const TraceStats& st : stats) total.add(st);
   if (changed) {
     for (auto& v : changed_by_thread) changed->insert(changed->end(), v.begin(), v.end());
     std::sort(changed->begin(), changed->end());

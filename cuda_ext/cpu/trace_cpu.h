@@ -29,7 +29,8 @@ struct TraceStats {
   uint64_t rays_traced = 0;
   uint64_t rays_skipped_hemisphere = 0;
   uint64_t rays_skipped_mask = 0;
-  uint64_t rays_skipped_clean = 0;  // incremental: ray crosses no dirty cell
+  uint64_t rays_skipped_clean = 0;  // incremental: the ray meets nothing that moved (host: no
+                                    // moved triangle's range, before or after; device: no dirty cell)
   uint64_t rays_moved_only = 0;     // incremental: settled by the moved triangles alone
   uint64_t tri_tests = 0;
   uint64_t cells_visited = 0;
@@ -55,9 +56,13 @@ inline DirtySphere dirty_sphere(const HostGrid& g) {
 TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, int64_t r0,
                       int64_t r1, uint32_t* bits, int threads);
 
-// Incremental trace after grid.update(): receivers flagged in `moved` are traced in full, the
-// others only along rays that cross a dirty cell, first against the moved triangles alone, which
-// settle the rays that were open and those they block (include/sdprt/trace.h, blocked_by_moved).
+// Incremental trace after grid.update(): receivers flagged in `moved` are traced in full, by beams.
+// The others only along rays toward the dirty cells, first against what the cells hold, the moved
+// triangles alone, by beams through their own hierarchy (grid.moved_triangles): a ray they block
+// now is blocked, an open ray they do not block stays open, and a blocked one stays blocked unless
+// they blocked it before (their old corners); only those are traced in full. (The device asks the
+// same of the moved triangles cell by cell through the dirty cells, include/sdprt/trace.h,
+// blocked_by_moved, and traces every blocked ray they do not block in full: the same bits.)
 // Bits are updated in place; the flat indices of the words that changed are appended to `changed`
 // in increasing order.
 TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t* moved, int64_t r0,

@@ -128,7 +128,9 @@ namespace sdprt {
 // a moved triangle is hit only inside a cell of its own range, which the update made dirty, and a
 // ray that crosses no dirty cell has not changed at all. Traverses the dirty cells' box alone,
 // skipping through the set's own distance field. Returns -1 when the ray crosses no dirty cell
-// (clean), else whether a moved triangle blocks it.
+// (clean), else whether a moved triangle blocks it. (The device's form; the host asks the same of
+// the moved triangles through their own hierarchy by beams, and also of their old corners:
+// cpu/trace_cpu.h, retrace_host.)
 SDPRT_HD int blocked_by_moved(const GridView& d, V3 org, V3 dir, float tmax, int exclude, TraceCounters& cnt) {
   if (d.hi[0] < d.lo[0]) return -1;
   DdaState s = dda_begin(d, d.lo, d.hi, org, dir, tmax);
