@@ -266,7 +266,7 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
                 totals[k] = totals.get(k, 0) + val
             update(r1)
     t2 = time.perf_counter()
-    totals.update(seconds_build=(t1 - t0) if method == "grid" else 0.0, seconds_trace=t2 - t1,
+    totals.update(seconds_build=(t1 - t0) if method in ("grid", "beam") else 0.0, seconds_trace=t2 - t1,
                   cell_size=math.ldexp(grid.cell_size, e2), occupied_cells=grid.occupied_cells, grid_entries=grid.entries)
     return bits, totals
 

@@ -1,5 +1,5 @@
 """Backends side by side on the same rays (the hemisphere rays of the t = 21 design at every
-vertex): brute, cpu grid, gl-depth by resolution, cuda where present, Embree through Open3D."""
+vertex): brute, cpu grid, cpu beams, gl-depth by resolution, cuda where present, Embree through Open3D."""
 
 from __future__ import annotations
 
@@ -80,6 +80,10 @@ def side_by_side(mesh, t: int, brute_subset: int, gl_resolutions, gl_subset: int
     add("cpu grid", cpu_s, ref if ref_name == "cpu" else unpack_bits(cpu_bits, len(x)), None, "grid build + trace")
     (sb, _), sw_s = best_of(lambda: trace_sweep(mesh.vertices, mesh.faces, mesh.normals, x, progress=False), repeat)
     add("sweep", sw_s, unpack_bits(sb, len(x)), None, f"2D grid per node + queries; bits == cpu: {np.array_equal(sb, cpu_bits)}")
+    (bm, _), bm_s = best_of(lambda: trace_cpu(mesh.vertices, mesh.faces, mesh.normals, x, method="beam",
+                                              progress=False), repeat)
+    add("cpu beams", bm_s, unpack_bits(bm, len(x)), None,
+        f"grid build + hierarchy + 32 receivers' rays a node at a time; bits == cpu: {np.array_equal(bm, cpu_bits)}")
     rng = np.random.default_rng(0)
     idx = np.sort(rng.choice(V, min(V, brute_subset), replace=False))
     (bb, _), bs = best_of(lambda: trace_cpu(mesh.vertices, mesh.faces, mesh.normals, x, method="brute",

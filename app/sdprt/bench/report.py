@@ -375,7 +375,7 @@ def skip_section(res) -> list[str]:
              "A (vertex, node) pair may count under one skip rule and, for the cross-visibility pass, "
              "as traced or skipped again; 'pairs' is frames x V x N. 'traced_moved_only': of the traced, "
              "the rays of receivers that did not move that the moved triangles alone settled (open before "
-             "and not blocked by them, or blocked by them).")
+             "and not blocked by them, blocked by them, or, on the host, blocked before by what did not move).")
     L.append("")
     L.append(_table(["scene", "steps", "pairs"] + [k.replace("rays_", "") for k in keys] + ["traced / pairs"], rows))
     L.append("")
