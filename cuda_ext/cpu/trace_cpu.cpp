@@ -84,8 +84,6 @@ struct RayTracer {
   }
 };
 
-// Receivers that trace all their rays, in clusters of up to 32 with one exclude, close in space,
-// each cluster's rays node by node as beams (beam_cpu.h). Sorts rs.
 // Sorts receivers by the object they exclude, then along a Z-order curve over their box (whatever
 // order the caller gave), so that runs of them are compact and their beams narrow.
 void z_order(std::vector<int64_t>& rs, const float* pos, const int32_t* exclude) {
@@ -115,8 +113,11 @@ void z_order(std::vector<int64_t>& rs, const float* pos, const int32_t* exclude)
   for (size_t j = 0; j < rs.size(); ++j) rs[j] = key[j].second;
 }
 
-std::vector<int64_t> beam_clusters(std::vector<int64_t>& rs, const Receivers& in) {
-  z_order(rs, in.pos, in.exclude);
+// Receivers in clusters of up to 32 with one exclude, close in space, each cluster's rays node by
+// node as beams (beam_cpu.h). With `sort`, rs is first sorted (z_order), else its order (the
+// caller's) is kept; returns where clusters start (and the end).
+std::vector<int64_t> beam_clusters(std::vector<int64_t>& rs, const Receivers& in, bool sort = true) {
+  if (sort) z_order(rs, in.pos, in.exclude);
   std::vector<int64_t> cl;
   for (size_t j = 0; j < rs.size(); ++j) {
     const int ex = in.exclude ? in.exclude[rs[j]] : -1;
@@ -133,6 +134,29 @@ std::vector<SweepFrame> node_frames(const std::vector<V3>& dirf, float tmax) {
   return f;
 }
 
+// Per node k of a cluster's words (n receivers x W), the receivers with a ray at k: bit j of
+// per_node[k] (most nodes have none).
+void receivers_by_node(const uint32_t* words, int n, int W, uint32_t* per_node) {
+  std::fill(per_node, per_node + 32 * (size_t)W, 0u);
+  for (int j = 0; j < n; ++j)
+    for (int w = 0; w < W; ++w)
+      for (uint32_t q = words[(size_t)j * W + w]; q; q &= q - 1) per_node[32 * w + __builtin_ctz(q)] |= 1u << j;
+}
+
+// The rays along frame f of the cluster's receivers in `who` (origins org) as one beam; idx[i] is
+// ray i's receiver. Lanes past the rays are NaN (beam_cpu.h).
+void fill_beam(Beam& b, const SweepFrame& f, const V3* org, uint32_t who, int* idx) {
+  b.f = f;
+  b.n = 0;
+  for (uint32_t q = who; q; q &= q - 1) {
+    const int j = __builtin_ctz(q);
+    sweep_project(f, &org[j].x, b.X[b.n], b.Y[b.n], b.H[b.n]);
+    b.ray[b.n] = sweep_ray(f, org[j]);
+    idx[b.n++] = j;
+  }
+  for (int i = b.n; i < 32; ++i) b.X[i] = b.Y[i] = b.H[i] = NAN;
+}
+
 // The rays `todo` (n x W words) of the receivers at origins org[0..n), n <= 32, one exclude:
 // `open` (n x W) gets the bits of those no triangle blocks.
 void trace_cluster(const HostGrid& grid, const HostBvh& bvh, const std::vector<SweepFrame>& frames, const V3* org,
@@ -142,29 +166,17 @@ void trace_cluster(const HostGrid& grid, const HostBvh& bvh, const std::vector<S
   for (int j = 0; j < n; ++j) M = max_(M, max_(max_(absf(org[j].x), absf(org[j].y)), absf(org[j].z)));
   const float pad = beam_pad(M);
   std::fill(open, open + (size_t)n * W, 0u);
+  std::vector<uint32_t> per_node(32 * (size_t)W);
+  receivers_by_node(todo, n, W, per_node.data());
   Beam b;
-  std::fill(b.X, b.X + 32, NAN);
-  std::fill(b.Y, b.Y + 32, NAN);
-  std::fill(b.H, b.H + 32, NAN);
   int idx[32];
   BeamCounters bc;
   for (int k = 0; k < (int)frames.size(); ++k) {
-    const int w = k >> 5;
-    const uint32_t bit = bit_mask(k);
-    const SweepFrame& f = frames[k];
-    b.n = 0;
-    for (int j = 0; j < n; ++j) {
-      if (!(todo[(size_t)j * W + w] & bit)) continue;
-      sweep_project(f, &org[j].x, b.X[b.n], b.Y[b.n], b.H[b.n]);
-      b.ray[b.n] = sweep_ray(f, org[j]);
-      idx[b.n++] = j;
-    }
-    if (!b.n) continue;
-    for (int i = b.n; i < 32; ++i) b.X[i] = b.Y[i] = b.H[i] = NAN;
-    b.f = f;
+    if (!per_node[k]) continue;
+    fill_beam(b, frames[k], org, per_node[k], idx);
     const uint32_t occ = beam_occluded(bvh, grid.triangles(), grid.objects(), grid.n_faces(), b, exclude, pad, bc);
     for (int i = 0; i < b.n; ++i)
-      if (!((occ >> i) & 1u)) open[(size_t)idx[i] * W + w] |= bit;
+      if (!((occ >> i) & 1u)) open[(size_t)idx[i] * W + (k >> 5)] |= bit_mask(k);
   }
   cnt.tri_tests += bc.tri_tests;
   beam_nodes += bc.nodes_visited;
@@ -415,17 +427,12 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     st.tri_tests += cnt.tri_tests;
     st.cells_visited += cnt.cells_visited;
   }
-  // the still receivers in reach, in the processing order, in clusters of up to 32 with one exclude
+  // the still receivers in reach, in clusters in the processing order (Z-order from the callers:
+  // sorting the many here would cost more than it saves)
   std::vector<int64_t> still;
   for (int64_t i = r0; i < r1; ++i)
     if (reach[i - r0]) still.push_back(in.order ? in.order[i] : i);
-  std::vector<int64_t> sc;
-  for (size_t j = 0; j < still.size(); ++j) {
-    const int ex = in.exclude ? in.exclude[still[j]] : -1;
-    if (sc.empty() || (int64_t)j - sc.back() == 32 || ex != (in.exclude ? in.exclude[still[sc.back()]] : -1))
-      sc.push_back((int64_t)j);
-  }
-  sc.push_back((int64_t)still.size());
+  const std::vector<int64_t> sc = beam_clusters(still, in, false);
   const int64_t n_still = (int64_t)sc.size() - 1;
   if (n_still > 0) {
     need_beams();
@@ -441,9 +448,6 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
       std::vector<uint32_t> per_node(32 * (size_t)W);
       V3 org[32];
       Beam b;
-      std::fill(b.X, b.X + 32, NAN);
-      std::fill(b.Y, b.Y + 32, NAN);
-      std::fill(b.H, b.H + 32, NAN);
       int idx[32];
       BeamCounters bc;
       TraceCounters cnt;
@@ -472,28 +476,15 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
         }
         const float pad = beam_pad(M);
         const int ex = in.exclude ? in.exclude[still[sc[c]]] : -1;
-        // per node, the receivers with a ray to look at (most nodes have none)
-        std::fill(per_node.begin(), per_node.end(), 0u);
-        for (int j = 0; j < n; ++j)
-          for (int w = 0; w < W; ++w)
-            for (uint32_t q = cand[(size_t)j * W + w]; q; q &= q - 1) per_node[32 * w + __builtin_ctz(q)] |= 1u << j;
+        receivers_by_node(cand.data(), n, W, per_node.data());
         for (int k = 0; k < in.n_dirs; ++k) {
           if (!per_node[k]) continue;
           const int w = k >> 5;
           const uint32_t bit = bit_mask(k);
-          const SweepFrame& f = frames[k];
-          b.n = 0;
+          fill_beam(b, frames[k], org, per_node[k], idx);
           uint32_t was_open = 0;
-          for (uint32_t q = per_node[k]; q; q &= q - 1) {
-            const int j = __builtin_ctz(q);
-            sweep_project(f, &org[j].x, b.X[b.n], b.Y[b.n], b.H[b.n]);
-            b.ray[b.n] = sweep_ray(f, org[j]);
-            if (oldw[(size_t)j * W + w] & bit) was_open |= 1u << b.n;
-            idx[b.n++] = j;
-          }
-          if (!b.n) continue;
-          for (int i = b.n; i < 32; ++i) b.X[i] = b.Y[i] = b.H[i] = NAN;
-          b.f = f;
+          for (int i = 0; i < b.n; ++i)
+            if (oldw[(size_t)idx[i] * W + w] & bit) was_open |= 1u << i;
           const uint32_t all = b.n == 32 ? ~0u : (1u << b.n) - 1u;
           // The moved triangles first: a ray they block now is blocked; an open ray they do not
           // block stays open (nothing else changed); a blocked one stays blocked unless they blocked
