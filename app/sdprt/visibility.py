@@ -234,7 +234,11 @@ def bake(vertices, faces, normals=None, points=None, weights=None, backend: str 
 
 def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="grid", cell_size=0.0,
               threads=0, progress=None, receivers=None):
-    """Bits of the vertices (or of the vertex indices `receivers`) against the whole mesh."""
+    """Bits of the vertices (or of the vertex indices `receivers`) against the whole mesh.
+
+    method: "grid" (ray by ray through the hash grid: the `cpu` backend), "beam" (32 nearby
+    receivers' rays along one node at a time through a hierarchy of the triangles,
+    cuda_ext/include/sdprt/beam.h) or "brute"; the bits are the same."""
     from . import _core
     from .progress import progress_bar
 
