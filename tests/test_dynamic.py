@@ -322,6 +322,42 @@ def test_dirty_sphere_holds_what_moved_and_no_more_than_its_box(seed):
     assert g.dirty_sphere[3] < 0
 
 
+def test_grid_updates_of_the_same_triangles_bin_as_the_first_time():
+    # the update reuses its last binning of the triangles it moved when the same ones move again
+    # (an animation). Back and forth between two states, through a third that moves another set,
+    # the grid holds the same entries in the same state every time, and its bits equal a fresh
+    # trace's: nothing is left behind in a cell a triangle left, nothing lost from one it entered
+    from sdprt import _core
+    from sdprt import visibility as V
+
+    rng = np.random.default_rng(3)
+    m = trimesh.util.concatenate([trimesh.creation.icosphere(3), trimesh.creation.box((2, 0.1, 2)).subdivide()
+                                  .apply_translation((0, -1.3, 0))])
+    a = np.asarray(m.vertices, np.float32)
+    f = np.asarray(m.faces, np.int32)
+    n = np.asarray(m.vertex_normals, np.float64)
+    ball = np.arange(len(a)) < len(trimesh.creation.icosphere(3).vertices)
+    b = a.copy()
+    b[ball] += np.float32([0.21, 0.13, -0.17])
+    c = a.copy()
+    c[ball & (a[:, 0] > 0)] += np.float32([0.0, 0.3, 0.0])
+    g = _core.Grid(a, f, None, 0.0, 1)
+    entries = {}
+    x, _ = designs.load(9)
+    W = V.words_per_vertex(len(x))
+    for step, (name, v) in enumerate([("b", b), ("a", a), ("b", b), ("a", a), ("c", c), ("a", a), ("b", b),
+                                      ("a", a), ("b", b)]):
+        g.update(v, 1 + step % 2)
+        entries.setdefault(name, g.entries)
+        assert g.entries == entries[name], f"step {step} ({name})"
+        bits = np.zeros((len(v), W), np.uint32)
+        fresh = np.zeros_like(bits)
+        _core.trace(g, v, n, x, bits, 0, len(v), np.inf, V.offset_scale(a), None, None, "grid", 1, None)
+        _core.trace(_core.Grid(v, f, None, 0.0, 1), v, n, x, fresh, 0, len(v), np.inf, V.offset_scale(a), None,
+                    None, "grid", 1, None)
+        assert np.array_equal(bits, fresh), f"step {step} ({name})"
+
+
 def test_max_distance_limits_what_a_move_touches():
     x, w = designs.load(9)
     ground = trimesh.creation.box((4, 0.05, 4)).subdivide().subdivide().subdivide()

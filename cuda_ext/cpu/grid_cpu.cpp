@@ -100,6 +100,9 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   const double t_start = now();
   const int nt = thread_count(threads);
   bvh_ready_ = false;
+  bins_moved_.clear();
+  bins_key_.clear();
+  bins_tri_.clear();
   n_vertices_ = n_vertices;
   n_faces_ = n_faces;
   verts_.assign(vertices, vertices + 3 * n_vertices);
@@ -541,8 +544,16 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     }
     return pairs;
   };
-  // the cells each moved triangle leaves: binned as it was (old positions, old ranges)
-  std::vector<KeyTri> rem = bin([&](int64_t i) { return tri_range_.data() + 6 * (size_t)moved[i]; });
+  // the cells each moved triangle leaves: binned as it was (old positions, old ranges), or as the
+  // last update binned them when they are the same triangles
+  const bool same = moved == bins_moved_;
+  std::vector<KeyTri> rem;
+  if (same) {
+    rem.resize(bins_key_.size());
+    for (size_t j = 0; j < rem.size(); ++j) rem[j] = KeyTri{bins_key_[j], bins_tri_[j]};
+  } else {
+    rem = bin([&](int64_t i) { return tri_range_.data() + 6 * (size_t)moved[i]; });
+  }
   // their corners as they were, for the rays they blocked before (moved_triangles)
   moved_ = moved;
   moved_tri_[1].resize(9 * (size_t)m);
@@ -566,12 +577,16 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   }
   std::vector<KeyTri> ins = bin([&](int64_t i) { return (const int*)new_range.data() + 6 * i; });
   if (nt > 1) {
-    __gnu_parallel::sort(rem.begin(), rem.end());
+    if (!same) __gnu_parallel::sort(rem.begin(), rem.end());
     __gnu_parallel::sort(ins.begin(), ins.end());
   } else {
-    std::sort(rem.begin(), rem.end());
+    if (!same) std::sort(rem.begin(), rem.end());
     std::sort(ins.begin(), ins.end());
   }
+  bins_moved_ = moved;
+  bins_key_.resize(ins.size());
+  bins_tri_.resize(ins.size());
+  for (size_t j = 0; j < ins.size(); ++j) bins_key_[j] = ins[j].key, bins_tri_[j] = ins[j].tri;
   // the dirty cells: every cell a moved triangle left or entered
   dirty_keys_.clear();
   dirty_keys_.reserve(rem.size() + ins.size());

@@ -125,6 +125,11 @@ class HostGrid {
   std::vector<int32_t> moved_;                       // the triangles the last update moved
   std::vector<float> moved_tri_[2];                    // their corners now [0] and before [1]
   std::vector<int32_t> moved_obj_;                     // their objects
+  // the cells of the last update's moved triangles as it binned them, sorted (key, triangle): when
+  // the same triangles move again (an animation), the cells they leave, without binning them again
+  std::vector<int32_t> bins_moved_;
+  std::vector<uint64_t> bins_key_;
+  std::vector<uint32_t> bins_tri_;
   mutable HostBvh moved_bvh_[2];
   mutable bool moved_bvh_ready_[2] = {false, false};
   uint32_t dirty_mask_ = 0;
