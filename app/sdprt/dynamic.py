@@ -183,7 +183,7 @@ class DynamicScene:
             return True
         st = self.states[i]
         open_rays = _popcount(st.self_bits)  # the grid traces the rays self-visibility leaves open
-        rays = open_rays if moved is None else _popcount(st.self_bits[moved])
+        rays = open_rays if moved is None or moved.all() else _popcount(st.self_bits[moved])
         others = len(self._face_object) - self.objects[i].n_faces
         return len(self.points) * others * SWEEP_BIN_NS + open_rays * SWEEP_RAY_NS < rays * BEAM_RAY_NS
 
