@@ -57,9 +57,8 @@ void HostBvh::build(const float* tri, int64_t n_faces, const int32_t* tri_object
 
 namespace {
 
-// The rays of `m` whose 2D point lies in the padded range r and whose depth key is before its far
-// corner: the per-ray form of range_may_hit's near side, four rays at a time (lanes past the
-// beam's rays hold NaN, which no comparison passes).
+// The rays of `m` that near_range_may_hit lets reach range r, four rays at a time in SSE2 (the
+// same comparisons; lanes past the beam's rays hold NaN, which no comparison passes).
 uint32_t rays_in_range(const Beam& b, const FrameRange& r, float pad, uint32_t m) {
 #if defined(__SSE2__)
   const __m128 x0 = _mm_set1_ps(r.x0 - pad), x1 = _mm_set1_ps(r.x1 + pad);
@@ -77,14 +76,14 @@ uint32_t rays_in_range(const Beam& b, const FrameRange& r, float pad, uint32_t m
   uint32_t out = 0;
   for (uint32_t k = m; k; k &= k - 1) {
     const int i = __builtin_ctz(k);
-    if (b.X[i] >= r.x0 - pad && b.X[i] <= r.x1 + pad && b.Y[i] >= r.y0 - pad && b.Y[i] <= r.y1 + pad && b.H[i] < r.h1)
-      out |= 1u << i;
+    if (near_range_may_hit(r, pad, b.X[i], b.Y[i], b.H[i])) out |= 1u << i;
   }
   return out;
 #endif
 }
 
-// The far side of range_may_hit for a range and the rays of m (bounded rays only).
+// The far side for a range and the rays of m (bounded rays only): sweep_depth_may_hit's, for the
+// nearest origin of them all.
 bool far_side_may_hit(const Beam& b, const FrameRange& r, uint32_t m) {
   if (b.f.ray.tmax == INFINITY) return true;
   float hmax = -INFINITY;

@@ -50,24 +50,11 @@ SDPRT_HD FrameRange frame_range_of_triangle(const SweepFrame& f, const float* p)
 // (With a floor, so that coordinates near underflow keep a margin too.)
 SDPRT_HD float beam_pad(float M) { return max_(2.f * (M * (1.f / 65536.f)), 1e-30f); }
 
-// May a ray of 2D point (X, Y) and depth key H hit something within range r? Exact on the near
-// side, as sweep_depth_may_hit.
-SDPRT_HD bool range_may_hit(const SweepFrame& f, const FrameRange& r, float pad, float X, float Y, float H) {
-  return X >= r.x0 - pad && X <= r.x1 + pad && Y >= r.y0 - pad && Y <= r.y1 + pad &&
-         sweep_depth_may_hit(f, r.h0, r.h1, H);
-}
-
-// The same for any ray of a beam whose points lie in [bx0, bx1] x [by0, by1] with depth keys in
-// [bh0, bh1].
-SDPRT_HD bool range_may_hit_beam(const SweepFrame& f, const FrameRange& r, float pad, float bx0, float bx1,
-                                 float by0, float by1, float bh0, float bh1) {
-  if (bx1 < r.x0 - pad || bx0 > r.x1 + pad || by1 < r.y0 - pad || by0 > r.y1 + pad) return false;
-  if (!(r.h1 > bh0)) return false;  // every corner at or behind every origin
-  if (f.ray.tmax < INFINITY) {  // sweep_depth_may_hit's far side, for the origin nearest the range
-    const double gap = ((double)r.h0 - (double)bh1) * (double)absf(f.ray.sz);
-    if (gap > (double)f.ray.tmax * 1.0001 + 1e-30) return false;
-  }
-  return true;
+// May a ray of 2D point (X, Y) and depth key H hit something within range r, on the near side?
+// Its point inside the padded 2D range, and some corner beyond it in depth (exact, as in
+// sweep_depth_may_hit). The far side (max_distance) is asked of whole boxes (beam_cpu.cpp).
+SDPRT_HD bool near_range_may_hit(const FrameRange& r, float pad, float X, float Y, float H) {
+  return X >= r.x0 - pad && X <= r.x1 + pad && Y >= r.y0 - pad && Y <= r.y1 + pad && H < r.h1;
 }
 
 }  // namespace sdprt
