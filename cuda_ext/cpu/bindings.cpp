@@ -289,6 +289,12 @@ NB_MODULE(_core, m) {
         "retrace on the CUDA device over a mirror of the host grid; moved=None traces every ray of every "
         "receiver (a full trace). Returns (stats, changed word indices).");
 
+  // which form of the host's hand-vectorized loops this build runs (each has a scalar twin)
+#if defined(__SSE2__)
+  m.attr("simd") = "sse2";
+#else
+  m.attr("simd") = "none";
+#endif
   m.def("cuda_info", []() {
     CudaInfo ci = cuda_info();
     nb::dict d;
