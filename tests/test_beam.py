@@ -152,3 +152,31 @@ def test_beam_equals_cpu_on_a_shared_mesh(shared, t21):
     c, sc = V.trace_cpu(m.vertices, m.faces, m.normals, x, progress=False)
     assert np.array_equal(b, c) and sb["rays_traced"] == sc["rays_traced"]
     assert math.isfinite(sb["seconds_trace"])
+
+
+def test_front_words_are_the_hemisphere_rule_and_a_retrace_may_reuse_them():
+    # _core.front_words: bit k of a receiver is ((n0 x0 + n1 x1) + n2 x2) > 0 in double, as every
+    # trace decides it; a retrace given them (a still object's, kept across steps) gives the same
+    # bits and counters as one that computes them, and a wrong shape is refused
+    rng = np.random.default_rng(12)
+    x, _ = designs.load(21)
+    v, f, n = soup(rng, 200)
+    n[:7] = [1.0, 0.0, 0.0]  # rays exactly in the tangent plane for some nodes
+    fw = _core.front_words(n, x, 2)
+    dots = (n[:, None, 0] * x[None, :, 0] + n[:, None, 1] * x[None, :, 1]) + n[:, None, 2] * x[None, :, 2]
+    assert np.array_equal(V.unpack_bits(fw, len(x)), dots > 0)
+    v32 = np.ascontiguousarray(v, np.float32)
+    g = _core.Grid(v32, np.ascontiguousarray(f, np.int32), None, 0.0, 1)
+    W = V.words_per_vertex(len(x))
+    base = np.zeros((len(v32), W), np.uint32)
+    _core.trace(g, v32, n, x, base, 0, len(v32), np.inf, V.offset_scale(v32), None, None, "grid", 1, None)
+    moved_v = v32.copy()
+    moved_v[:30] += np.float32(0.05)
+    g.update(moved_v, 1)
+    still = np.zeros(len(v32), np.uint8)  # the receivers stay where they were; triangles moved
+    a, b = base.copy(), base.copy()
+    sa, _ = _core.retrace(g, v32, n, x, a, still, 0, len(v32), np.inf, V.offset_scale(v32), None, None, 2, None)
+    sb, _ = _core.retrace(g, v32, n, x, b, still, 0, len(v32), np.inf, V.offset_scale(v32), None, None, 2, None, fw)
+    assert np.array_equal(a, b) and sa == sb and sa["rays_traced"] > 0
+    with pytest.raises(ValueError, match="front: expected shape"):
+        _core.retrace(g, v32, n, x, b, still, 0, len(v32), np.inf, 1.0, None, None, 1, None, fw[:, :1])

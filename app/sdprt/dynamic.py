@@ -144,6 +144,7 @@ class DynamicScene:
         self._face_object = np.concatenate([np.full(o.n_faces, i, np.int32) for i, o in enumerate(self.objects)])
         self.t: float | None = None
         self.states: list[ObjectState] = []
+        self._fronts: list[np.ndarray | None] = [None] * len(self.objects)
         self.local_grids = []
         self.world_grid = None
 
@@ -195,12 +196,22 @@ class DynamicScene:
         return self._sweep(allpos, self._faces_world[self._face_object != i], st.world_pos, st.world_nrm,
                            self.directions(i), self._tmax_world(), self.orders[i], st.cross_bits, mask=st.self_bits)
 
-    def _retrace(self, g, pos, nrm, dirs, bits, moved, tmax, scale, exclude, mask, order):
+    def _retrace(self, g, pos, nrm, dirs, bits, moved, tmax, scale, exclude, mask, order, front=None):
         m = np.ascontiguousarray(moved, dtype=np.uint8)
         if self.backend == "cuda":
             return self._core.cuda_retrace(g, pos, nrm, dirs, bits, m, 0, len(pos), tmax, scale, exclude, mask, order)
         return self._core.retrace(g, pos, nrm, dirs, bits, m, 0, len(pos), tmax, scale, exclude, mask, self.threads,
-                                  order)
+                                  order, front)
+
+    def _front(self, i: int) -> np.ndarray | None:
+        """Object i's hemisphere words (in_front of each receiver's world normal and each world
+        node), kept while neither moves: what a still object's retrace would compute again."""
+        if self.backend == "cuda":
+            return None
+        if self._fronts[i] is None:
+            st = self.states[i]
+            self._fronts[i] = self._core.front_words(st.world_nrm, self.directions(i), self.threads)
+        return self._fronts[i]
 
     # -- the inputs of a state ---------------------------------------------------------------
     def _inputs(self, i: int, t: float):
@@ -236,6 +247,7 @@ class DynamicScene:
         counters = dict.fromkeys(COUNTERS, 0)
         per = [dict.fromkeys(COUNTERS, 0) for _ in self.objects]
         self.states, self.local_grids = [], []
+        self._fronts = [None] * len(self.objects)
         for i, o in enumerate(self.objects):
             lp, ln, wp, wn, R = self._inputs(i, t)
             g = core.Grid(lp, self.local_faces[i], None, 0.0, self.threads)
@@ -317,6 +329,8 @@ class DynamicScene:
                 st.rotation = R
                 moved = (np.any(wp != st.world_pos, axis=1) | np.any(wn != st.world_nrm, axis=1)
                          | self_changed[i] | rotated)
+                if rotated or np.any(wn != st.world_nrm):
+                    self._fronts[i] = None  # its receivers' hemispheres turned
                 st.world_pos, st.world_nrm = wp, wn
                 if not moved.any() and n_moved == 0:
                     counters["rays_skipped_static"] += o.n_vertices * len(self.points)
@@ -331,7 +345,7 @@ class DynamicScene:
                     continue
                 s, _ = self._retrace(self.world_grid, wp, wn, self.directions(i), st.cross_bits, moved,
                                      self._tmax_world(), offset_scale(wp), np.full(len(wp), i, np.int32),
-                                     st.self_bits, self.orders[i])
+                                     st.self_bits, self.orders[i], None if moved.any() else self._front(i))
                 _add(counters, s, "cross", per[i])
             for i, st in enumerate(self.states):
                 diff = np.flatnonzero(((st.self_bits & st.cross_bits) != before[i]).ravel())

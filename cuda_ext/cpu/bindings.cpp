@@ -209,14 +209,36 @@ NB_MODULE(_core, m) {
         "scale"_a, "exclude"_a = nb::none(), "mask"_a = nb::none(), "method"_a = "grid", "threads"_a = 0,
         "order"_a = nb::none());
 
+  m.def("front_words",
+        [](In<double, 3> nrm, In<double, 3> dirs, int threads) {
+          require_finite(nrm.data(), nrm.size(), "normals");
+          require_finite(dirs.data(), dirs.size(), "directions");
+          const int64_t R = (int64_t)nrm.shape(0);
+          const int N = (int)dirs.shape(0), W = words_per_vertex(N);
+          uint32_t* out = new uint32_t[(size_t)std::max<int64_t>(1, R * W)];
+          nb::capsule owner(out, [](void* p) noexcept { delete[] (uint32_t*)p; });
+          {
+            nb::gil_scoped_release release;
+            front_words_host(nrm.data(), R, dirs.data(), N, out, threads);
+          }
+          return nb::ndarray<nb::numpy, uint32_t, nb::ndim<2>>(out, {(size_t)R, (size_t)W}, owner);
+        },
+        "normals"_a, "directions"_a, "threads"_a = 0);
+
   m.def("retrace",
         [](const HostGrid& g, In<float, 3> pos, In<double, 3> nrm, In<double, 3> dirs, Bits bits,
            In1<uint8_t> moved, int64_t r0, int64_t r1, float tmax, float scale,
            std::optional<In1<int32_t>> exclude,
            std::optional<Mask> mask, int threads,
-           std::optional<In1<int64_t>> order) {
+           std::optional<In1<int64_t>> order, std::optional<Mask> front) {
           Receivers in = receivers(pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
           if ((int64_t)moved.shape(0) != in.count) throw std::invalid_argument("moved: expected one flag per receiver");
+          if (front) {
+            const int W = words_per_vertex(in.n_dirs);
+            if ((int64_t)front->shape(0) != in.count || (int)front->shape(1) != W)
+              throw std::invalid_argument("front: expected shape (" + std::to_string(in.count) + ", " + std::to_string(W) + ")");
+            in.front = front->data();
+          }
           std::vector<uint64_t> changed;
           TraceStats s;
           {
@@ -227,7 +249,7 @@ NB_MODULE(_core, m) {
         },
         "grid"_a, "positions"_a, "normals"_a, "directions"_a, "bits"_a, "moved"_a, "r0"_a, "r1"_a,
         "tmax"_a, "scale"_a, "exclude"_a = nb::none(), "mask"_a = nb::none(), "threads"_a = 0,
-        "order"_a = nb::none());
+        "order"_a = nb::none(), "front"_a = nb::none());
 
   nb::class_<HostSweep>(m, "Sweep")
       .def("__init__",

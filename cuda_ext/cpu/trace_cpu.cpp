@@ -84,6 +84,60 @@ struct RayTracer {
   }
 };
 
+// A receiver's rules as bit masks of 32 nodes: in_front and cone_may_reach (trace.h) for each node
+// of a word, two at a time in SSE2 with their products summed in their order (a product does not
+// depend on the order of its factors), so the same bits; without SSE2, the rules themselves.
+class NodeWords {
+ public:
+  NodeWords(const double* dirs, int n_dirs) : dirs_(dirs), n_(n_dirs) {
+#if defined(__SSE2__)
+    // the nodes by coordinate, padded to whole words with zero directions: in no hemisphere, so
+    // whatever the cone says of them is masked by the hemisphere bits
+    const size_t m = 32 * (size_t)words_per_vertex(n_dirs);
+    dx_.assign(m, 0.0), dy_.assign(m, 0.0), dz_.assign(m, 0.0);
+    for (int k = 0; k < n_dirs; ++k) dx_[k] = dirs[3 * k], dy_[k] = dirs[3 * k + 1], dz_[k] = dirs[3 * k + 2];
+#endif
+  }
+  uint32_t front(const double* n, int w) const {
+#if defined(__SSE2__)
+    return dot_word(n[0], n[1], n[2], 0.0, false, w);
+#else
+    uint32_t f = 0;
+    for (int k = 32 * w; k < min_(n_, 32 * w + 32); ++k) f |= (uint32_t)in_front(n, dirs_ + 3 * k) << (k & 31);
+    return f;
+#endif
+  }
+  uint32_t cone(const ConeFilter& c, int w) const {
+    if (c.all) return ~0u;
+#if defined(__SSE2__)
+    return dot_word(c.ax, c.ay, c.az, c.cos_half, true, w);
+#else
+    uint32_t f = 0;
+    for (int k = 32 * w; k < min_(n_, 32 * w + 32); ++k) f |= (uint32_t)cone_may_reach(c, dirs_ + 3 * k) << (k & 31);
+    return f;
+#endif
+  }
+
+ private:
+  const double* dirs_;
+  int n_;
+#if defined(__SSE2__)
+  std::vector<double> dx_, dy_, dz_;
+  // bit j of ((a x + b y) + c z) > t (or >= t) over the word's nodes
+  uint32_t dot_word(double a, double b, double c, double t, bool ge, int w) const {
+    const int k0 = 32 * w;
+    uint32_t f = 0;
+    const __m128d A = _mm_set1_pd(a), B = _mm_set1_pd(b), C = _mm_set1_pd(c), T = _mm_set1_pd(t);
+    for (int j = 0; j < 32; j += 2) {
+      const __m128d v = _mm_add_pd(_mm_add_pd(_mm_mul_pd(A, _mm_loadu_pd(&dx_[k0 + j])), _mm_mul_pd(B, _mm_loadu_pd(&dy_[k0 + j]))),
+                                   _mm_mul_pd(C, _mm_loadu_pd(&dz_[k0 + j])));
+      f |= (uint32_t)_mm_movemask_pd(ge ? _mm_cmpge_pd(v, T) : _mm_cmpgt_pd(v, T)) << j;
+    }
+    return f;
+  }
+#endif
+};
+
 // Sorts receivers by the object they exclude, then along a Z-order curve over their box (whatever
 // order the caller gave), so that runs of them are compact and their beams narrow.
 void z_order(std::vector<int64_t>& rs, const float* pos, const int32_t* exclude) {
@@ -237,6 +291,14 @@ TraceStats trace_beams(const HostGrid& grid, const Receivers& in, int64_t r0, in
 
 }  // namespace
 
+void front_words_host(const double* nrm, int64_t R, const double* dirs, int n_dirs, uint32_t* out, int threads) {
+  const int W = words_per_vertex(n_dirs);
+  const NodeWords nodes(dirs, n_dirs);
+#pragma omp parallel for num_threads(thread_count(threads)) schedule(static)
+  for (int64_t r = 0; r < R; ++r)
+    for (int w = 0; w < W; ++w) out[(size_t)r * W + w] = nodes.front(nrm + 3 * r, w);
+}
+
 TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, int64_t r0,
                       int64_t r1, uint32_t* bits, int threads) {
   if (method == Method::Beam) return trace_beams(grid, in, r0, r1, bits, threads);
@@ -302,47 +364,17 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     const int n = min_(in.n_dirs - 32 * w, 32);
     return n == 32 ? ~0u : (1u << n) - 1u;
   };
-  // A receiver's rules as bit masks of 32 nodes: in_front and cone_may_reach (trace.h) for each
-  // node of the word, two at a time in SSE2 with their products summed in their order (a product
-  // does not depend on the order of its factors), so the same bits.
-#if defined(__SSE2__)
-  // the nodes by coordinate, padded to whole words with zero directions: in no hemisphere, so
-  // whatever the cone says of them is masked by the hemisphere bits
-  std::vector<double> dx(32 * (size_t)W, 0.0), dy(32 * (size_t)W, 0.0), dz(32 * (size_t)W, 0.0);
-  for (int k = 0; k < in.n_dirs; ++k) dx[k] = in.dirs[3 * k], dy[k] = in.dirs[3 * k + 1], dz[k] = in.dirs[3 * k + 2];
-  // bit j of ((a x + b y) + c z) > t (or >= t) over the word's nodes
-  auto dot_word = [&](double a, double b, double c, double t, bool ge, int w) {
-    const int k0 = 32 * w;
-    uint32_t f = 0;
-    const __m128d A = _mm_set1_pd(a), B = _mm_set1_pd(b), C = _mm_set1_pd(c), T = _mm_set1_pd(t);
-    for (int j = 0; j < 32; j += 2) {
-      const __m128d v = _mm_add_pd(_mm_add_pd(_mm_mul_pd(A, _mm_loadu_pd(&dx[k0 + j])), _mm_mul_pd(B, _mm_loadu_pd(&dy[k0 + j]))),
-                                   _mm_mul_pd(C, _mm_loadu_pd(&dz[k0 + j])));
-      f |= (uint32_t)_mm_movemask_pd(ge ? _mm_cmpge_pd(v, T) : _mm_cmpgt_pd(v, T)) << j;
-    }
-    return f;
-  };
-  auto front_word = [&](const double* n, int w) { return dot_word(n[0], n[1], n[2], 0.0, false, w); };
-  auto cone_word = [&](const ConeFilter& c, int w) {
-    return c.all ? ~0u : dot_word(c.ax, c.ay, c.az, c.cos_half, true, w);
-  };
-#else
-  auto front_word = [&](const double* n, int w) {
-    uint32_t f = 0;
-    for (int k = 32 * w; k < min_(in.n_dirs, 32 * w + 32); ++k) f |= (uint32_t)in_front(n, in.dirs + 3 * k) << (k & 31);
-    return f;
-  };
-  auto cone_word = [&](const ConeFilter& c, int w) {
-    if (c.all) return ~0u;
-    uint32_t f = 0;
-    for (int k = 32 * w; k < min_(in.n_dirs, 32 * w + 32); ++k) f |= (uint32_t)cone_may_reach(c, in.dirs + 3 * k) << (k & 31);
-    return f;
-  };
-#endif
+  const NodeWords nodes(in.dirs, in.n_dirs);
+  auto front_word = [&](const double* n, int w) { return nodes.front(n, w); };
+  auto cone_word = [&](const ConeFilter& c, int w) { return nodes.cone(c, w); };
   auto popc = [](uint32_t v) {  // SWAR: the baseline x86-64 target has no popcnt instruction
     v = v - ((v >> 1) & 0x55555555u);
     v = (v & 0x33333333u) + ((v >> 2) & 0x33333333u);
     return (uint64_t)((((v + (v >> 4)) & 0x0F0F0F0Fu) * 0x01010101u) >> 24);
+  };
+  // receiver r's hemisphere word w: the caller's, when it keeps them, else computed
+  auto front_of = [&](int64_t r, int w) {
+    return in.front ? in.front[(size_t)r * W + w] : front_word(in.nrm + 3 * r, w);
   };
   // The receivers that moved trace all their rays (in front, and that the mask lets through): in
   // clusters, by beams. The others only what the moved triangles can have changed, also in
@@ -365,10 +397,10 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     mine.push_back((uint64_t)r * W + w);
   };
   // a still receiver none of whose rays can have changed: its rays counted by rule
-  auto skip_receiver = [&](TraceStats& st, const double* n, const uint32_t* m) {
+  auto skip_receiver = [&](TraceStats& st, int64_t r, const uint32_t* m) {
     uint64_t front = 0, open = 0;
     for (int w = 0; w < W; ++w) {
-      const uint32_t F = front_word(n, w);
+      const uint32_t F = front_of(r, w);
       front += popc(F);
       open += popc(F & (m ? m[w] : ~0u));
     }
@@ -401,7 +433,7 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
         const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
         org[j] = receiver_origin(in.pos + 3 * r, nr, in.scale);
         for (int w = 0; w < W; ++w) {
-          const uint32_t F = front_word(nr, w), M = m ? m[w] : ~0u;
+          const uint32_t F = front_of(r, w), M = m ? m[w] : ~0u;
           st.rays_skipped_hemisphere += popc(valid_bits(w) & ~F);
           st.rays_skipped_mask += popc(F & ~M);
           st.rays_traced += popc(F & M);
@@ -422,7 +454,7 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
       if (any_dirty && !dirty_out_of_reach(sphere, receiver_origin(in.pos + 3 * r, n, in.scale), n, in.tmax))
         reach[i - r0] = 1;
       else
-        skip_receiver(st, n, in.mask ? in.mask + (size_t)r * W : nullptr);
+        skip_receiver(st, r, in.mask ? in.mask + (size_t)r * W : nullptr);
     }
     st.tri_tests += cnt.tri_tests;
     st.cells_visited += cnt.cells_visited;
@@ -464,7 +496,7 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
           const ConeFilter cone = make_cone_filter(org[j], sphere.c, sphere.r);
           for (int w = 0; w < W; ++w) {
             const uint32_t old = bits[(size_t)r * W + w];
-            const uint32_t F = front_word(nr, w), Mk = m ? m[w] : ~0u, C = cone_word(cone, w);
+            const uint32_t F = front_of(r, w), Mk = m ? m[w] : ~0u, C = cone_word(cone, w);
             st.rays_skipped_hemisphere += popc(valid_bits(w) & ~F);
             st.rays_skipped_mask += popc(F & ~Mk);
             st.rays_skipped_clean += popc(F & Mk & ~C);

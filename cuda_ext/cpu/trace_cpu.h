@@ -20,6 +20,9 @@ struct Receivers {
   float scale = 1.f;             // largest coordinate magnitude of the receivers' object
   const int32_t* exclude = nullptr;  // per receiver: object whose triangles do not occlude it
   const uint32_t* mask = nullptr;    // R x W: only rays whose bit is set here are traced
+  // R x W: the receivers' hemisphere words (bit k: in_front of node k), when the caller keeps them
+  // (front_words_host) across incremental traces of receivers whose normals did not change
+  const uint32_t* front = nullptr;
   // order in which receivers are processed (a permutation of [0, R), e.g. Z-order): neighbours
   // in space run one after another and share cache lines; results do not depend on it
   const int64_t* order = nullptr;
@@ -51,6 +54,9 @@ inline DirtySphere dirty_sphere(const HostGrid& g) {
   s.any = g.has_dirty() && s.r >= 0;
   return s;
 }
+
+// The hemisphere words of R receivers (R x W): bit k of a receiver's word k/32 is in_front(n, x_k).
+void front_words_host(const double* nrm, int64_t R, const double* dirs, int n_dirs, uint32_t* out, int threads);
 
 // Full trace of the receivers order[r0..r1) (or [r0, r1)): writes their words of `bits` (R x W).
 TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, int64_t r0,
