@@ -84,6 +84,25 @@ struct RayTracer {
   }
 };
 
+// The nodes as the rays take them: float directions.
+std::vector<V3> float_directions(const Receivers& in) {
+  std::vector<V3> d(in.n_dirs);
+  for (int k = 0; k < in.n_dirs; ++k) d[k] = V3{(float)in.dirs[3 * k], (float)in.dirs[3 * k + 1], (float)in.dirs[3 * k + 2]};
+  return d;
+}
+
+uint64_t popc(uint32_t v) {  // SWAR: the baseline x86-64 target has no popcnt instruction
+  v = v - ((v >> 1) & 0x55555555u);
+  v = (v & 0x33333333u) + ((v >> 2) & 0x33333333u);
+  return (uint64_t)((((v + (v >> 4)) & 0x0F0F0F0Fu) * 0x01010101u) >> 24);
+}
+
+// The bits of word w that are nodes.
+uint32_t valid_bits(int n_dirs, int w) {
+  const int n = min_(n_dirs - 32 * w, 32);
+  return n == 32 ? ~0u : (1u << n) - 1u;
+}
+
 // A receiver's rules as bit masks of 32 nodes: in_front and cone_may_reach (trace.h) for each node
 // of a word, two at a time in SSE2 with their products summed in their order (a product does not
 // depend on the order of its factors), so the same bits; without SSE2, the rules themselves.
@@ -137,6 +156,11 @@ class NodeWords {
   }
 #endif
 };
+
+// Receiver r's hemisphere word w: the caller's, when it keeps them (Receivers::front), else computed.
+uint32_t front_of(const Receivers& in, const NodeWords& nodes, int64_t r, int w) {
+  return in.front ? in.front[(size_t)r * words_per_vertex(in.n_dirs) + w] : nodes.front(in.nrm + 3 * r, w);
+}
 
 // Sorts receivers by the object they exclude, then along a Z-order curve over their box (whatever
 // order the caller gave), so that runs of them are compact and their beams narrow.
@@ -236,17 +260,39 @@ void trace_cluster(const HostGrid& grid, const HostBvh& bvh, const std::vector<S
   beam_nodes += bc.nodes_visited;
 }
 
+// Every ray (in front, and that the mask lets through) of a cluster's n receivers rs[0..n), one
+// exclude: `open` (n x W) gets the bits of those no triangle blocks; the rays are counted in st.
+void trace_full_cluster(const HostGrid& grid, const HostBvh& bvh, const std::vector<SweepFrame>& frames,
+                        const NodeWords& nodes, const Receivers& in, const int64_t* rs, int n, uint32_t* todo,
+                        uint32_t* open, TraceCounters& cnt, TraceStats& st) {
+  const int W = words_per_vertex(in.n_dirs);
+  V3 org[32];
+  for (int j = 0; j < n; ++j) {
+    const int64_t r = rs[j];
+    const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
+    org[j] = receiver_origin(in.pos + 3 * r, in.nrm + 3 * r, in.scale);
+    for (int w = 0; w < W; ++w) {
+      const uint32_t F = front_of(in, nodes, r, w), M = m ? m[w] : ~0u;
+      st.rays_skipped_hemisphere += popc(valid_bits(in.n_dirs, w) & ~F);
+      st.rays_skipped_mask += popc(F & ~M);
+      st.rays_traced += popc(F & M);
+      todo[(size_t)j * W + w] = F & M;
+    }
+  }
+  const int ex = in.exclude ? in.exclude[rs[0]] : -1;
+  trace_cluster(grid, bvh, frames, org, n, ex, todo, W, open, cnt, st.beam_nodes);
+}
+
 // Whole trace by beams: the receivers order[r0..r1) in clusters.
 TraceStats trace_beams(const HostGrid& grid, const Receivers& in, int64_t r0, int64_t r1, uint32_t* bits,
                        int threads) {
   const int W = words_per_vertex(in.n_dirs);
-  std::vector<V3> dirf(in.n_dirs);
-  for (int k = 0; k < in.n_dirs; ++k)
-    dirf[k] = V3{(float)in.dirs[3 * k], (float)in.dirs[3 * k + 1], (float)in.dirs[3 * k + 2]};
-  const std::vector<SweepFrame> frames = node_frames(dirf, in.tmax);
+  const std::vector<SweepFrame> frames = node_frames(float_directions(in), in.tmax);
+  const NodeWords nodes(in.dirs, in.n_dirs);
   std::vector<int64_t> rs;
   for (int64_t i = r0; i < r1; ++i) rs.push_back(in.order ? in.order[i] : i);
   const std::vector<int64_t> cl = beam_clusters(rs, in);
+  const int64_t n_cl = (int64_t)cl.size() - 1;
   const HostBvh& bvh = grid.bvh(threads);
   TraceStats total;
 #pragma omp parallel num_threads(thread_count(threads))
@@ -254,33 +300,12 @@ TraceStats trace_beams(const HostGrid& grid, const Receivers& in, int64_t r0, in
     TraceStats st;
     TraceCounters cnt;
     std::vector<uint32_t> todo(32 * (size_t)W), open(32 * (size_t)W);
-    V3 org[32];
-    const int64_t n_cl = (int64_t)cl.size() - 1;
 #pragma omp for schedule(dynamic, 1) nowait
     for (int64_t c = 0; c < n_cl; ++c) {
       const int n = (int)(cl[c + 1] - cl[c]);
-      for (int j = 0; j < n; ++j) {
-        const int64_t r = rs[cl[c] + j];
-        const double* nr = in.nrm + 3 * r;
-        org[j] = receiver_origin(in.pos + 3 * r, nr, in.scale);
-        const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
-        for (int w = 0; w < W; ++w) {
-          uint32_t t = 0;
-          for (int k = 32 * w; k < min_(in.n_dirs, 32 * w + 32); ++k) {
-            if (!in_front(nr, in.dirs + 3 * k)) { ++st.rays_skipped_hemisphere; continue; }
-            if (m && !get_bit(m, k)) { ++st.rays_skipped_mask; continue; }
-            ++st.rays_traced;
-            t |= bit_mask(k);
-          }
-          todo[(size_t)j * W + w] = t;
-        }
-      }
-      const int ex = in.exclude ? in.exclude[rs[cl[c]]] : -1;
-      trace_cluster(grid, bvh, frames, org, n, ex, todo.data(), W, open.data(), cnt, st.beam_nodes);
-      for (int j = 0; j < n; ++j) {
-        const int64_t r = rs[cl[c] + j];
-        std::copy(open.data() + (size_t)j * W, open.data() + (size_t)(j + 1) * W, bits + (size_t)r * W);
-      }
+      trace_full_cluster(grid, bvh, frames, nodes, in, rs.data() + cl[c], n, todo.data(), open.data(), cnt, st);
+      for (int j = 0; j < n; ++j)
+        std::copy(open.data() + (size_t)j * W, open.data() + (size_t)(j + 1) * W, bits + (size_t)rs[cl[c] + j] * W);
     }
     st.tri_tests = cnt.tri_tests;
 #pragma omp critical
@@ -306,9 +331,7 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
   const RayTracer tracer{grid.view(), method, (uint32_t)grid.n_faces()};
   const GridView& g = tracer.g;
   const bool use_grid = method == Method::Grid && g.hi[0] >= g.lo[0];
-  std::vector<V3> dirf(in.n_dirs);
-  for (int k = 0; k < in.n_dirs; ++k)
-    dirf[k] = V3{(float)in.dirs[3 * k], (float)in.dirs[3 * k + 1], (float)in.dirs[3 * k + 2]};
+  const std::vector<V3> dirf = float_directions(in);
   TraceStats total;
 #pragma omp parallel num_threads(thread_count(threads))
   {
@@ -357,25 +380,9 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
   const int W = words_per_vertex(in.n_dirs);
   const DirtySphere sphere = dirty_sphere(grid);
   const bool any_dirty = sphere.any;
-  std::vector<V3> dirf(in.n_dirs);
-  for (int k = 0; k < in.n_dirs; ++k)
-    dirf[k] = V3{(float)in.dirs[3 * k], (float)in.dirs[3 * k + 1], (float)in.dirs[3 * k + 2]};
-  auto valid_bits = [&](int w) {  // the word's bits that are nodes
-    const int n = min_(in.n_dirs - 32 * w, 32);
-    return n == 32 ? ~0u : (1u << n) - 1u;
-  };
+  const std::vector<V3> dirf = float_directions(in);
+  const std::vector<SweepFrame> frames = node_frames(dirf, in.tmax);
   const NodeWords nodes(in.dirs, in.n_dirs);
-  auto front_word = [&](const double* n, int w) { return nodes.front(n, w); };
-  auto cone_word = [&](const ConeFilter& c, int w) { return nodes.cone(c, w); };
-  auto popc = [](uint32_t v) {  // SWAR: the baseline x86-64 target has no popcnt instruction
-    v = v - ((v >> 1) & 0x55555555u);
-    v = (v & 0x33333333u) + ((v >> 2) & 0x33333333u);
-    return (uint64_t)((((v + (v >> 4)) & 0x0F0F0F0Fu) * 0x01010101u) >> 24);
-  };
-  // receiver r's hemisphere word w: the caller's, when it keeps them, else computed
-  auto front_of = [&](int64_t r, int w) {
-    return in.front ? in.front[(size_t)r * W + w] : front_word(in.nrm + 3 * r, w);
-  };
   // The receivers that moved trace all their rays (in front, and that the mask lets through): in
   // clusters, by beams. The others only what the moved triangles can have changed, also in
   // clusters (the processing order, Z-order from the callers), by beams against those triangles.
@@ -400,7 +407,7 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
   auto skip_receiver = [&](TraceStats& st, int64_t r, const uint32_t* m) {
     uint64_t front = 0, open = 0;
     for (int w = 0; w < W; ++w) {
-      const uint32_t F = front_of(r, w);
+      const uint32_t F = front_of(in, nodes, r, w);
       front += popc(F);
       open += popc(F & (m ? m[w] : ~0u));
     }
@@ -409,39 +416,25 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     st.rays_skipped_clean += open;
   };
   std::vector<uint8_t> reach(r1 > r0 ? r1 - r0 : 0, 0);
+  // the hierarchy of all the triangles, built (when an update made it stale) only if some
+  // receiver's rays need it; asked outside the parallel regions
   const HostBvh* bvh = nullptr;
-  std::vector<SweepFrame> frames;
-  const auto need_beams = [&]() {
-    if (bvh) return;
-    bvh = &grid.bvh(threads);
-    frames = node_frames(dirf, in.tmax);
+  auto tree = [&]() -> const HostBvh& {
+    if (!bvh) bvh = &grid.bvh(threads);
+    return *bvh;
   };
-  if (!full_rs.empty()) need_beams();
+  if (!full_rs.empty()) tree();
 #pragma omp parallel num_threads(nt)
   {
     TraceStats& st = stats[omp_get_thread_num()];
     TraceCounters cnt;
     std::vector<uint64_t>& mine = changed_by_thread[omp_get_thread_num()];
     std::vector<uint32_t> todo(32 * (size_t)W), open(32 * (size_t)W);
-    V3 org[32];
 #pragma omp for schedule(dynamic, 1) nowait
     for (int64_t c = 0; c < n_clusters; ++c) {
       const int n = (int)(clusters[c + 1] - clusters[c]);
-      for (int j = 0; j < n; ++j) {
-        const int64_t r = full_rs[clusters[c] + j];
-        const double* nr = in.nrm + 3 * r;
-        const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
-        org[j] = receiver_origin(in.pos + 3 * r, nr, in.scale);
-        for (int w = 0; w < W; ++w) {
-          const uint32_t F = front_of(r, w), M = m ? m[w] : ~0u;
-          st.rays_skipped_hemisphere += popc(valid_bits(w) & ~F);
-          st.rays_skipped_mask += popc(F & ~M);
-          st.rays_traced += popc(F & M);
-          todo[(size_t)j * W + w] = F & M;
-        }
-      }
-      const int ex = in.exclude ? in.exclude[full_rs[clusters[c]]] : -1;
-      trace_cluster(grid, *bvh, frames, org, n, ex, todo.data(), W, open.data(), cnt, st.beam_nodes);
+      trace_full_cluster(grid, *bvh, frames, nodes, in, full_rs.data() + clusters[c], n, todo.data(), open.data(),
+                         cnt, st);
       for (int j = 0; j < n; ++j)
         for (int w = 0; w < W; ++w) record(mine, st, full_rs[clusters[c] + j], w, open[(size_t)j * W + w]);
     }
@@ -467,7 +460,7 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
   const std::vector<int64_t> sc = beam_clusters(still, in, false);
   const int64_t n_still = (int64_t)sc.size() - 1;
   if (n_still > 0) {
-    need_beams();
+    tree();
     const GridView g = grid.view();
     const HostGrid::Moved now = grid.moved_triangles(false, threads);
     const HostGrid::Moved before = grid.moved_triangles(true, threads);
@@ -476,7 +469,7 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     {
       TraceStats& st = stats[omp_get_thread_num()];
       std::vector<uint64_t>& mine = changed_by_thread[omp_get_thread_num()];
-      std::vector<uint32_t> cand(32 * (size_t)W), word(32 * (size_t)W), oldw(32 * (size_t)W);
+      std::vector<uint32_t> cand(32 * (size_t)W), word(32 * (size_t)W);
       std::vector<uint32_t> per_node(32 * (size_t)W);
       V3 org[32];
       Beam b;
@@ -496,12 +489,11 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
           const ConeFilter cone = make_cone_filter(org[j], sphere.c, sphere.r);
           for (int w = 0; w < W; ++w) {
             const uint32_t old = bits[(size_t)r * W + w];
-            const uint32_t F = front_of(r, w), Mk = m ? m[w] : ~0u, C = cone_word(cone, w);
-            st.rays_skipped_hemisphere += popc(valid_bits(w) & ~F);
+            const uint32_t F = front_of(in, nodes, r, w), Mk = m ? m[w] : ~0u, C = nodes.cone(cone, w);
+            st.rays_skipped_hemisphere += popc(valid_bits(in.n_dirs, w) & ~F);
             st.rays_skipped_mask += popc(F & ~Mk);
             st.rays_skipped_clean += popc(F & Mk & ~C);
             cand[(size_t)j * W + w] = F & Mk & C;
-            oldw[(size_t)j * W + w] = old;
             // a ray the mask stops is 0; one behind the receiver keeps its bit (0 from any bake)
             word[(size_t)j * W + w] = old & ~(F & ~Mk);
           }
@@ -514,9 +506,9 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
           const int w = k >> 5;
           const uint32_t bit = bit_mask(k);
           fill_beam(b, frames[k], org, per_node[k], idx);
-          uint32_t was_open = 0;
+          uint32_t was_open = 0;  // (a receiver's words are written only after its last node)
           for (int i = 0; i < b.n; ++i)
-            if (oldw[(size_t)idx[i] * W + w] & bit) was_open |= 1u << i;
+            if (bits[(size_t)still[sc[c] + idx[i]] * W + w] & bit) was_open |= 1u << i;
           const uint32_t all = b.n == 32 ? ~0u : (1u << b.n) - 1u;
           // The moved triangles first: a ray they block now is blocked; an open ray they do not
           // block stays open (nothing else changed); a blocked one stays blocked unless they blocked
