@@ -80,6 +80,20 @@ def soup(rng, n_tri, spread=1.0, size=0.3):
     return v, f, n
 
 
+def ball_over_slab(size=3.0, below=1.2):
+    """A unit icosphere (3 subdivisions) over a subdivided slab size x 0.1 x size whose centre is
+    `below` under the ball's: (float32 vertices, int32 faces, float64 vertex normals, a mask of the
+    ball's vertices)."""
+    import trimesh
+
+    ball = trimesh.creation.icosphere(3)
+    m = trimesh.util.concatenate([ball, trimesh.creation.box((size, 0.1, size)).subdivide()
+                                  .apply_translation((0, -below, 0))])
+    v = np.asarray(m.vertices, np.float32)
+    return (v, np.asarray(m.faces, np.int32), np.asarray(m.vertex_normals, np.float64),
+            np.arange(len(v)) < len(ball.vertices))
+
+
 def closed_meshes_moved(rng):
     """A sphere, a slab and a torus, overlapping, randomly rotated and moved far from the origin:
     (vertices, faces, area-weighted normals)."""

@@ -3,13 +3,12 @@ together through a hierarchy of the triangles. The hierarchy only chooses which 
 run, so the bits equal brute force's and the grid's, bit for bit: for whole traces (method "beam")
 and for the receivers that moved in an incremental trace, which always go by beams."""
 
-import math
 
 import numpy as np
 import pytest
 import trimesh
 
-from conftest import closed_meshes_moved, soup
+from conftest import ball_over_slab, closed_meshes_moved, soup
 from sdprt import _core, designs
 from sdprt import visibility as V
 
@@ -100,13 +99,14 @@ def test_beam_on_watertight_closed_cube_lets_no_ray_escape():
     assert popcount(b[len(cube.vertices):]) == 0
 
 
-def test_empty_and_degenerate_meshes_by_beam():
+def test_zero_area_triangles_are_never_hit_by_beams():
     x, _ = designs.load(5)
     v = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0]], np.float64)
     n = np.tile([0.0, 0.0, 1.0], (4, 1))
     # zero-area triangles only: never hit, every ray in front open
     b, s = trace(v, np.array([[0, 1, 2], [0, 0, 0]]), n, x, "beam")
-    assert popcount(b) == 4 * int((x[:, 2] > 0).sum()) and s["triangle_tests"] >= 0
+    assert popcount(b) == 4 * int((x[:, 2] > 0).sum())
+    assert s["rays_traced"] == 4 * int((x[:, 2] > 0).sum())
 
 
 def test_retrace_of_moved_receivers_by_beams_equals_a_fresh_trace():
@@ -114,11 +114,7 @@ def test_retrace_of_moved_receivers_by_beams_equals_a_fresh_trace():
     # beams) and the still ones' equal a trace of the new state from scratch
     x, _ = designs.load(21)
     rng = np.random.default_rng(4)
-    m = trimesh.util.concatenate([trimesh.creation.icosphere(3), trimesh.creation.box((3, 0.1, 3)).subdivide()
-                                  .apply_translation((0, -1.2, 0))])
-    v0 = np.asarray(m.vertices, np.float32)
-    f = np.asarray(m.faces, np.int32)
-    n = np.asarray(m.vertex_normals, np.float64)
+    v0, f, n, _ = ball_over_slab(3.0, 1.2)
     g = _core.Grid(v0, f, None, 0.0, 1)
     W = V.words_per_vertex(len(x))
     bits = np.zeros((len(v0), W), np.uint32)
@@ -151,7 +147,6 @@ def test_beam_equals_cpu_on_a_shared_mesh(shared, t21):
     b, sb = V.trace_cpu(m.vertices, m.faces, m.normals, x, method="beam", progress=False)
     c, sc = V.trace_cpu(m.vertices, m.faces, m.normals, x, progress=False)
     assert np.array_equal(b, c) and sb["rays_traced"] == sc["rays_traced"]
-    assert math.isfinite(sb["seconds_trace"])
 
 
 def test_front_words_are_the_hemisphere_rule_and_a_retrace_may_reuse_them():

@@ -330,13 +330,9 @@ def test_grid_updates_of_the_same_triangles_bin_as_the_first_time():
     from sdprt import _core
     from sdprt import visibility as V
 
-    rng = np.random.default_rng(3)
-    m = trimesh.util.concatenate([trimesh.creation.icosphere(3), trimesh.creation.box((2, 0.1, 2)).subdivide()
-                                  .apply_translation((0, -1.3, 0))])
-    a = np.asarray(m.vertices, np.float32)
-    f = np.asarray(m.faces, np.int32)
-    n = np.asarray(m.vertex_normals, np.float64)
-    ball = np.arange(len(a)) < len(trimesh.creation.icosphere(3).vertices)
+    from conftest import ball_over_slab
+
+    a, f, n, ball = ball_over_slab(2.0, 1.3)
     b = a.copy()
     b[ball] += np.float32([0.21, 0.13, -0.17])
     c = a.copy()

@@ -327,9 +327,9 @@ class DynamicScene:
                 _, _, wp, wn, R = new[i]
                 rotated = not np.array_equal(R, st.rotation)
                 st.rotation = R
-                moved = (np.any(wp != st.world_pos, axis=1) | np.any(wn != st.world_nrm, axis=1)
-                         | self_changed[i] | rotated)
-                if rotated or np.any(wn != st.world_nrm):
+                turned = np.any(wn != st.world_nrm, axis=1)
+                moved = np.any(wp != st.world_pos, axis=1) | turned | self_changed[i] | rotated
+                if rotated or turned.any():
                     self._fronts[i] = None  # its receivers' hemispheres turned
                 st.world_pos, st.world_nrm = wp, wn
                 if not moved.any() and n_moved == 0:

@@ -131,6 +131,16 @@ def patch(mesh, fraction: float, seed: int = 0) -> np.ndarray:
 REPEATS = 3  # steps and bakes per row, of which the median is reported
 
 
+def _median_seconds(fn) -> tuple[float, object]:
+    """The median time of REPEATS calls of fn, and the last call's result."""
+    times = []
+    for _ in range(REPEATS):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)), out
+
+
 def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend: str = "cpu",
         motion: str = "bulge") -> list[dict]:
     x, w = designs.load(t)
@@ -153,24 +163,14 @@ def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend:
         step = steps[0]
         step_s = float(np.median([s.seconds for s in steps]))
         full = DynamicScene(scene, x, w, backend=backend)
-        times = []
-        for _ in range(REPEATS):
-            t0 = time.perf_counter()
-            rf = full.bake_full(1.0)
-            times.append(time.perf_counter() - t0)
-        full_s = float(np.median(times))
+        full_s, rf = _median_seconds(lambda: full.bake_full(1.0))
         # the fastest exact rebake of the same visibility: the sweep over the whole moved state as one
         # mesh (for `rigid`, the scene's own full bake traces each object's self-visibility and then
         # its rays between objects, by the sweep or the grid as the cost model picks)
         wv = np.concatenate([o.world_vertices(1.0) for o in scene.objects])
         wf = np.concatenate([o.faces + b for o, b in zip(scene.objects, np.cumsum([0] + [o.n_vertices for o in scene.objects]))])
         wn = np.concatenate([o.local_normals(1.0) @ o.transform(1.0)[:3, :3].T for o in scene.objects])
-        times = []
-        for _ in range(REPEATS):
-            t0 = time.perf_counter()
-            trace_sweep(wv, wf, wn, x, progress=False)
-            times.append(time.perf_counter() - t0)
-        sweep_s = float(np.median(times))
+        sweep_s, _ = _median_seconds(lambda: trace_sweep(wv, wf, wn, x, progress=False))
         if motion == "bulge":
             moved_tris = int(step.counters["triangles_moved"])
         # the rays of the receivers that moved, which the update retraces whatever else it skips (the
