@@ -14,11 +14,6 @@ namespace sdprt {
 
 namespace {
 
-struct KeyTri {
-  uint64_t key;
-  uint32_t tri;
-  bool operator<(const KeyTri& o) const { return key < o.key || (key == o.key && tri < o.tri); }
-};
 
 double now() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
@@ -101,8 +96,7 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   const int nt = thread_count(threads);
   bvh_ready_ = false;
   bins_moved_.clear();
-  bins_key_.clear();
-  bins_tri_.clear();
+  bins_.clear();
   n_vertices_ = n_vertices;
   n_faces_ = n_faces;
   verts_.assign(vertices, vertices + 3 * n_vertices);
@@ -547,27 +541,21 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   // the cells each moved triangle leaves: binned as it was (old positions, old ranges), or as the
   // last update binned them when they are the same triangles
   const bool same = moved == bins_moved_;
-  std::vector<KeyTri> rem;
-  if (same) {
-    rem.resize(bins_key_.size());
-    for (size_t j = 0; j < rem.size(); ++j) rem[j] = KeyTri{bins_key_[j], bins_tri_[j]};
-  } else {
-    rem = bin([&](int64_t i) { return tri_range_.data() + 6 * (size_t)moved[i]; });
-  }
-  // their corners as they were, for the rays they blocked before (moved_triangles)
+  std::vector<KeyTri> rem = same ? bins_ : bin([&](int64_t i) { return tri_range_.data() + 6 * (size_t)moved[i]; });
+  // their corners as they were (moved_tri_[1]) and as they are ([0]), for moved_triangles
+  auto keep_corners = [&](std::vector<float>& out) {
+    out.resize(9 * (size_t)m);
+    for (int64_t i = 0; i < m; ++i)
+      std::copy(tri_.data() + 9 * (size_t)moved[i], tri_.data() + 9 * (size_t)moved[i] + 9, out.data() + 9 * i);
+  };
   moved_ = moved;
-  moved_tri_[1].resize(9 * (size_t)m);
+  keep_corners(moved_tri_[1]);
   moved_obj_.assign(has_objects_ ? m : 0, 0);
-  for (int64_t i = 0; i < m; ++i) {
-    std::copy(tri_.data() + 9 * (size_t)moved[i], tri_.data() + 9 * (size_t)moved[i] + 9, moved_tri_[1].data() + 9 * i);
-    if (has_objects_) moved_obj_[i] = tri_object_[moved[i]];
-  }
+  for (int64_t i = 0; has_objects_ && i < m; ++i) moved_obj_[i] = tri_object_[moved[i]];
   // the cells it enters
   std::memcpy(verts_.data(), vertices, sizeof(float) * 3 * n_vertices);
   fill_triangles(moved.data(), m, threads);
-  moved_tri_[0].resize(9 * (size_t)m);
-  for (int64_t i = 0; i < m; ++i)
-    std::copy(tri_.data() + 9 * (size_t)moved[i], tri_.data() + 9 * (size_t)moved[i] + 9, moved_tri_[0].data() + 9 * i);
+  keep_corners(moved_tri_[0]);
   std::vector<int32_t> new_range(6 * m);
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int64_t i = 0; i < m; ++i) {
@@ -584,9 +572,7 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     std::sort(ins.begin(), ins.end());
   }
   bins_moved_ = moved;
-  bins_key_.resize(ins.size());
-  bins_tri_.resize(ins.size());
-  for (size_t j = 0; j < ins.size(); ++j) bins_key_[j] = ins[j].key, bins_tri_[j] = ins[j].tri;
+  bins_ = ins;
   // the dirty cells: every cell a moved triangle left or entered
   dirty_keys_.clear();
   dirty_keys_.reserve(rem.size() + ins.size());
@@ -690,7 +676,6 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   // receiver that stayed can only be blocked now by one of these (trace.h, blocked_by_moved)
   dirty_pool_.resize(ins.size());
   for (size_t j = 0; j < ins.size(); ++j) dirty_pool_[j] = ins[j].tri;
-
   for (int a = 0; a < 3; ++a) dlo_[a] = INT32_MAX, dhi_[a] = INT32_MIN;
   for (size_t c = 0; c < nd; ++c) {
     int xyz[3];

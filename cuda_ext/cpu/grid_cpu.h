@@ -127,9 +127,13 @@ class HostGrid {
   std::vector<int32_t> moved_obj_;                     // their objects
   // the cells of the last update's moved triangles as it binned them, sorted (key, triangle): when
   // the same triangles move again (an animation), the cells they leave, without binning them again
+  struct KeyTri {  // a (cell, triangle) pair, ordered by cell then triangle
+    uint64_t key;
+    uint32_t tri;
+    bool operator<(const KeyTri& o) const { return key < o.key || (key == o.key && tri < o.tri); }
+  };
   std::vector<int32_t> bins_moved_;
-  std::vector<uint64_t> bins_key_;
-  std::vector<uint32_t> bins_tri_;
+  std::vector<KeyTri> bins_;
   mutable HostBvh moved_bvh_[2];
   mutable bool moved_bvh_ready_[2] = {false, false};
   uint32_t dirty_mask_ = 0;
