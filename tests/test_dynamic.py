@@ -184,6 +184,31 @@ def test_static_scene_traces_nothing_per_frame():
         assert rep.counters["rays_skipped_static"] > 0
 
 
+def test_still_objects_inputs_are_reused_and_moved_ones_are_not():
+    # a still object's inputs (positions and normals in both frames) are made once: the step
+    # recognises them without comparing them, and counts it; an object that moves, or an object
+    # that comes back to a state it had, gets inputs made from its state
+    x, w = designs.load(5)
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    box = trimesh.creation.box(extents=(4, 4, 0.2))
+    shift = np.eye(4)
+    shift[:3, 3] = (0.0, 0.0, 1.5)
+    still = ScriptedObject("floor", box, lambda t: (np.asarray(box.vertices, float), np.eye(4)))
+    moving = ScriptedObject("ball", mesh, lambda t: (np.asarray(mesh.vertices, float), shift if int(t) % 2 else np.eye(4)))
+    scene = Scripted([still, moving])
+    d = DynamicScene(scene, x, w)
+    d.bake_full(0.0)
+    for t in (1, 2, 3):
+        rep = d.step(float(t))
+        assert rep.counters["inputs_reused"] == 1  # the floor; the ball's transform changed
+        assert rep.by_object[0]["rays_traced_cross"] > 0  # the floor's rays toward the ball, asked again
+        full = DynamicScene(scene, x, w)
+        full.bake_full(float(t))
+        assert np.array_equal(d.bits(), full.bits())
+    rep = d.step(3.0)  # the same time again: nothing changed anywhere
+    assert rep.counters["inputs_reused"] == 2 and rep.rays_traced == 0
+
+
 def test_rotating_the_light_traces_nothing():
     # the environment's rotation is not an input of the visibility state at all: stepping a
     # scene whose objects stand still while its light turns changes no bit and traces no ray

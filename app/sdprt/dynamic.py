@@ -33,7 +33,7 @@ from .visibility import faces_in_z_order, morton_order, offset_scale, unit_expon
 COUNTERS = ("rays_traced_self", "rays_traced_cross", "rays_traced_moved_only", "rays_skipped_hemisphere",
             "rays_skipped_self_occluded",
             "rays_skipped_clean", "rays_skipped_static", "triangles_moved", "dirty_cells", "words_changed",
-            "full_rebakes", "cross_sweeps")
+            "full_rebakes", "cross_sweeps", "inputs_reused")
 
 # A deforming object of which more than this fraction of the vertices moved is re-traced in full
 # (same bits, measured cheaper than an update: bench/incremental.py).
@@ -145,6 +145,10 @@ class DynamicScene:
         self.t: float | None = None
         self.states: list[ObjectState] = []
         self._fronts: list[np.ndarray | None] = [None] * len(self.objects)
+        # each object's last inputs, with what they were made from: a state that did not change
+        # hands back the same arrays, which the step then recognises without comparing them
+        self._input_cache: list[tuple | None] = [None] * len(self.objects)
+        self._input_reused = [False] * len(self.objects)  # by the last _inputs of each object
         self.local_grids = []
         self.world_grid = None
 
@@ -219,6 +223,17 @@ class DynamicScene:
         lv = o.local_vertices(t)
         ln = o.local_normals(t)
         M = o.transform(t)
+        hit = self._input_cache[i]
+        if (hit is not None and np.array_equal(M, hit[0]) and np.array_equal(lv, hit[1])
+                and np.array_equal(ln, hit[2])):
+            self._input_reused[i] = True
+            return hit[3]
+        self._input_reused[i] = False
+        out = self._make_inputs(i, lv, ln, M)
+        self._input_cache[i] = (M, lv, ln, out)
+        return out
+
+    def _make_inputs(self, i: int, lv, ln, M):
         R = M[:3, :3]
         wv = lv @ R.T + M[:3, 3]
         wn = ln @ R.T
@@ -284,12 +299,16 @@ class DynamicScene:
         per = [dict.fromkeys(COUNTERS, 0) for _ in self.objects]
         changed: list[np.ndarray] = []
         new = [self._inputs(i, t) for i in range(len(self.objects))]
+        counters["inputs_reused"] = sum(self._input_reused)
         before = [(st.self_bits & st.cross_bits) for st in self.states] if self._multi else None
         self_changed = []
         # self-visibility: only deforming objects can change it
         for i, (o, st) in enumerate(zip(self.objects, self.states)):
             lp, ln = new[i][0], new[i][1]
-            moved = (np.any(lp != st.local_pos, axis=1) | np.any(ln != st.local_nrm, axis=1))
+            if lp is st.local_pos and ln is st.local_nrm:  # the cached inputs: nothing changed
+                moved = np.zeros(o.n_vertices, bool)
+            else:
+                moved = (np.any(lp != st.local_pos, axis=1) | np.any(ln != st.local_nrm, axis=1))
             if not moved.any():
                 self_changed.append(np.zeros(o.n_vertices, bool))
                 counters["rays_skipped_static"] += o.n_vertices * len(self.points)
@@ -327,8 +346,12 @@ class DynamicScene:
                 _, _, wp, wn, R = new[i]
                 rotated = not np.array_equal(R, st.rotation)
                 st.rotation = R
-                turned = np.any(wn != st.world_nrm, axis=1)
-                moved = np.any(wp != st.world_pos, axis=1) | turned | self_changed[i] | rotated
+                if wp is st.world_pos and wn is st.world_nrm:  # the cached inputs
+                    turned = np.zeros(o.n_vertices, bool)
+                    moved = self_changed[i] | rotated
+                else:
+                    turned = np.any(wn != st.world_nrm, axis=1)
+                    moved = np.any(wp != st.world_pos, axis=1) | turned | self_changed[i] | rotated
                 if rotated or turned.any():
                     self._fronts[i] = None  # its receivers' hemispheres turned
                 st.world_pos, st.world_nrm = wp, wn
