@@ -77,7 +77,9 @@ def random_motion(mesh, seed, rigid_prob=0.5, deform_prob=0.5, static=False):
     return motion
 
 
-def make_scene(seed, n_objects=3, max_distance=None):
+def make_scene(seed, n_objects=3, max_distance=None, still_objects=()):
+    """Random objects, o0 never moving; those in still_objects never move and say so
+    (is_animated False: they occlude as the still group)."""
     rng = np.random.default_rng(seed)
     meshes = [trimesh.creation.box((3, 0.1, 3)), trimesh.creation.icosphere(2, radius=0.4),
               trimesh.creation.torus(0.5, 0.15, major_sections=16, minor_sections=8)]
@@ -85,7 +87,9 @@ def make_scene(seed, n_objects=3, max_distance=None):
     for i in range(n_objects):
         m = meshes[i % len(meshes)].copy()
         m.apply_translation(rng.uniform(-0.5, 0.5, 3) * [1, 0, 1] + [0, 0.5 * i, 0])
-        objs.append(ScriptedObject(f"o{i}", m, random_motion(m, seed * 10 + i, static=(i == 0))))
+        objs.append(ScriptedObject(f"o{i}", m, random_motion(m, seed * 10 + i, static=(i == 0 or i in still_objects))))
+        if i in still_objects:
+            objs[-1].is_animated = False
     return Scripted(objs, max_distance)
 
 
@@ -102,6 +106,52 @@ def test_incremental_equals_full_under_random_motion(seed):
         assert np.array_equal(inc.bits(), full.bits()), f"seed {seed} step {t}"
         # the changed words the step reports are exactly where the bits changed
         assert rep.counters["words_changed"] == len(rep.changed_words)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_incremental_equals_full_with_still_occluders(seed):
+    # objects that say they never move occlude as a group of their own: each receiver's rays
+    # between objects are the product of a part against them and a part against the animated
+    # ones; under random motion every step still equals a full bake, the still objects' own parts
+    # are never retraced, and each part equals the group's trace from scratch
+    x, w = designs.load(7)
+    still_objects = (0, 3) if seed % 2 else (0,)
+    scene = make_scene(seed, n_objects=4, max_distance=None if seed % 3 else 1.5, still_objects=still_objects)
+    inc = DynamicScene(scene, x, w, cross="grid" if seed % 2 else "auto")
+    inc.bake_full(0)
+    for t in range(1, 5):
+        rep = inc.step(t)
+        full = DynamicScene(scene, x, w)
+        full.bake_full(t)
+        assert np.array_equal(inc.bits(), full.bits()), f"seed {seed} step {t}"
+        assert rep.counters["words_changed"] == len(rep.changed_words)
+        for i in still_objects:
+            assert rep.by_object[i]["rays_traced_self"] == 0
+            assert rep.by_object[i]["rays_skipped_static"] >= scene.objects[i].n_vertices * len(x)
+        for i, (a, b) in enumerate(zip(inc.states, full.states)):
+            for g in (0, 1):
+                # a part is free where the parts before it block the ray (masked: 0 from scratch)
+                free = a.self_bits & (a.cross_parts[0] if g else ~np.uint32(0))
+                assert np.array_equal(a.cross_parts[g] & free, b.cross_parts[g] & free), (seed, t, i, g)
+
+
+def test_an_object_that_said_it_was_still_and_moved_gets_a_full_bake():
+    x, w = designs.load(5)
+    ball = trimesh.creation.icosphere(2, radius=0.3)
+    sheet = trimesh.creation.box((2, 0.05, 2))
+    liar = translated("ball", ball, lambda t: [0.0, 0.5 + 0.1 * t, 0.0])
+    liar.is_animated = False
+    sheet_obj = still("sheet", sheet)
+    sheet_obj.is_animated = False
+    scene = Scripted([sheet_obj, liar])
+    d = DynamicScene(scene, x, w)
+    d.bake_full(0)
+    rep = d.step(1)
+    assert rep.counters["full_rebakes"] == 1
+    full = DynamicScene(scene, x, w)
+    full.bake_full(1)
+    assert np.array_equal(d.bits(), full.bits())
+    assert d.step(1).counters["full_rebakes"] == 0  # nothing moved since
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -276,6 +326,50 @@ def test_open_rays_of_still_receivers_meet_only_the_moved_triangles():
         assert 0 < s["rays_traced_moved_only"] < s["rays_traced_cross"], (t, s)
         assert rep.by_object[1]["rays_traced_moved_only"] == 0  # the ball's receivers all moved
         full = DynamicScene(scene, x, w)
+        full.bake_full(t)
+        assert np.array_equal(d.bits(), full.bits()), f"step {t}"
+
+
+def test_under_a_still_roof_only_the_rays_it_leaves_open_are_asked_of_the_ball():
+    # the same ball under a roof and over a sheet, the roof and the sheet saying they never move:
+    # the sheet's rays the roof blocks are settled once, in the full bake; each step asks the
+    # ball's triangles only of the rays the roof leaves open, and traces in full exactly those of
+    # them the ball blocked before and does not block now
+    from sdprt import _core
+    from sdprt import visibility as V
+
+    x, w = designs.load(9)
+    sheet = trimesh.creation.box((3, 0.05, 3)).subdivide().subdivide().subdivide()
+    roof = trimesh.creation.box((1.2, 0.05, 1.2)).apply_translation((0, 1.2, 0))
+    ball = trimesh.creation.icosphere(2, radius=0.25)
+    objs = [still("sheet", sheet), still("roof", roof), translated("ball", ball, lambda t: [-0.3 + 0.3 * t, 0.5, 0.0])]
+    for o in objs[:2]:
+        o.is_animated = False
+    d = DynamicScene(Scripted(objs), x, w, cross="grid")
+    d.bake_full(0)
+    sh = d.states[0]
+
+    def blocked_by(faces, pos, mask):
+        g = _core.Grid(pos, np.asarray(faces, np.int32), None, 0.0, 1)
+        b = np.zeros_like(sh.self_bits)
+        _core.trace(g, sh.world_pos, sh.world_nrm, d.directions(0), b, 0, len(b), d._tmax_world(),
+                    V.offset_scale(sh.world_pos), None, mask, "grid", 1, None)
+        front = (sh.world_nrm @ d.directions(0).T) > 0
+        return V.unpack_bits(mask, len(x)) & front & ~V.unpack_bits(b, len(x))
+
+    roof_open = ~blocked_by(roof.faces, d.states[1].world_pos, sh.self_bits)
+    assert np.array_equal(V.unpack_bits(sh.cross_parts[0], len(x)) | ~V.unpack_bits(sh.self_bits, len(x)),
+                          roof_open | ~V.unpack_bits(sh.self_bits, len(x)))
+    for t in range(1, 4):
+        before = blocked_by(ball.faces, d.states[2].world_pos.copy(), sh.self_bits) & roof_open
+        rep = d.step(t)
+        after = blocked_by(ball.faces, d.states[2].world_pos, sh.self_bits)
+        s = rep.by_object[0]
+        expected = int((before & ~after).sum())
+        assert expected > 0
+        assert s["rays_traced_cross"] - s["rays_traced_moved_only"] == expected, (t, s, expected)
+        assert rep.by_object[1]["rays_traced_cross"] == 0  # the roof's rays meet only the ball's...
+        full = DynamicScene(Scripted(objs), x, w)
         full.bake_full(t)
         assert np.array_equal(d.bits(), full.bits()), f"step {t}"
 

@@ -30,6 +30,8 @@ import numpy as np
 
 from .visibility import faces_in_z_order, morton_order, offset_scale, unit_exponent, words_per_vertex
 
+GROUPS = (0, 1)  # the occluders' groups: objects without animation, then the others
+
 COUNTERS = ("rays_traced_self", "rays_traced_cross", "rays_traced_moved_only", "rays_skipped_hemisphere",
             "rays_skipped_self_occluded",
             "rays_skipped_clean", "rays_skipped_static", "triangles_moved", "dirty_cells", "words_changed",
@@ -71,7 +73,10 @@ class ObjectState:
     world_nrm: np.ndarray  # (V, 3) float64
     rotation: np.ndarray  # (3, 3) R_o
     self_bits: np.ndarray  # (V, W) uint32
-    cross_bits: np.ndarray  # (V, W) uint32
+    cross_bits: np.ndarray  # (V, W) uint32: parts[0] & parts[1]
+    # the rays between objects against each group apart (GROUPS): the still objects', then the
+    # animated objects' (traced where the first part leaves them open); all ones for an empty group
+    cross_parts: list = field(default_factory=list)
 
 
 @dataclass
@@ -142,6 +147,13 @@ class DynamicScene:
         self._faces_world = np.concatenate([f.astype(np.int64) + b for f, b in
                                             zip(self.local_faces, self.offsets[:-1])]).astype(np.int32)
         self._face_object = np.concatenate([np.full(o.n_faces, i, np.int32) for i, o in enumerate(self.objects)])
+        # Two groups of occluders: objects that never move (no animation) and the others. A
+        # receiver's rays between objects are traced against each group apart, C = C_still &
+        # C_animated, so that a step retraces only the part against what can move, and only the
+        # rays the still objects leave open. An object without `is_animated` counts as animated.
+        self._group = np.array([1 if getattr(o, "is_animated", True) else 0 for o in self.objects], np.int8)
+        self._face_group = self._group[self._face_object]
+        self._group_faces = [int(np.count_nonzero(self._face_group == g)) for g in GROUPS]
         self.t: float | None = None
         self.states: list[ObjectState] = []
         self._fronts: list[np.ndarray | None] = [None] * len(self.objects)
@@ -150,7 +162,7 @@ class DynamicScene:
         self._input_cache: list[tuple | None] = [None] * len(self.objects)
         self._input_reused = [False] * len(self.objects)  # by the last _inputs of each object
         self.local_grids = []
-        self.world_grid = None
+        self.world_grids: list = [None, None]  # per group: its objects' triangles (None: no triangles)
 
     # -- where the rays run: the host, or the device over a mirror of the host's grid --------
     def _trace(self, g, pos, nrm, dirs, bits, tmax, scale, exclude, mask, order) -> dict:
@@ -178,27 +190,71 @@ class DynamicScene:
         sw.bits(bits, self.threads)
         return s
 
-    def _cross_by_sweep(self, i: int, moved: np.ndarray | None = None) -> bool:
-        """Are object i's cross rays (those of its `moved` receivers; all, when None) cheaper
-        traced by a sweep of all its receivers over the other objects' triangles than by beams
-        over the world grid's? (Host only.)"""
+    def _others(self, g: int, i: int) -> int:
+        """How many triangles of group g are not object i's: its occluders in that group."""
+        return self._group_faces[g] - (self.objects[i].n_faces if self._group[i] == g else 0)
+
+    def _cross_by_sweep(self, i: int, g: int, mask: np.ndarray, moved: np.ndarray | None = None) -> bool:
+        """Are object i's rays against group g (those of its `moved` receivers; all, when None)
+        cheaper traced by a sweep of all its receivers over the group's other triangles than by
+        beams over the group's grid? (Host only.)"""
         if self.backend == "cuda" or self.cross == "grid":
             return False
         if self.cross == "sweep":
             return True
-        st = self.states[i]
-        open_rays = _popcount(st.self_bits)  # the grid traces the rays self-visibility leaves open
-        rays = open_rays if moved is None or moved.all() else _popcount(st.self_bits[moved])
-        others = len(self._face_object) - self.objects[i].n_faces
-        return len(self.points) * others * SWEEP_BIN_NS + open_rays * SWEEP_RAY_NS < rays * BEAM_RAY_NS
+        open_rays = _popcount(mask)  # the rays the mask leaves open are the ones traced
+        rays = open_rays if moved is None or moved.all() else _popcount(mask[moved])
+        return len(self.points) * self._others(g, i) * SWEEP_BIN_NS + open_rays * SWEEP_RAY_NS < rays * BEAM_RAY_NS
 
-    def _cross_sweep(self, i: int, allpos: np.ndarray) -> dict:
-        """Object i's cross-visibility from scratch by the sweep: its receivers, the rays its
-        self-visibility leaves open, against the other objects' triangles (the grid's exclude,
-        as a choice of faces). The same bits as the world grid's trace."""
+    def _cross_sweep(self, i: int, g: int, allpos: np.ndarray, part: np.ndarray, mask: np.ndarray) -> dict:
+        """Object i's rays against group g from scratch by the sweep: its receivers, the rays the
+        mask leaves open, against the group's other triangles (the grid's exclude, as a choice of
+        faces). The same bits as the group grid's trace."""
         st = self.states[i]
-        return self._sweep(allpos, self._faces_world[self._face_object != i], st.world_pos, st.world_nrm,
-                           self.directions(i), self._tmax_world(), self.orders[i], st.cross_bits, mask=st.self_bits)
+        faces = self._faces_world[(self._face_group == g) & (self._face_object != i)]
+        return self._sweep(allpos, faces, st.world_pos, st.world_nrm, self.directions(i), self._tmax_world(),
+                           self.orders[i], part, mask=mask)
+
+    def _cross_parts(self, i: int, allpos: np.ndarray, counters: dict, per: dict, moved: np.ndarray | None = None,
+                     n_moved: int = 0) -> None:
+        """Object i's rays between objects, group by group: from scratch (moved None), or a
+        step's update, where `moved` marks its receivers that moved (or whose mask changed) and
+        n_moved counts the animated group's triangles that moved."""
+        st = self.states[i]
+        scratch = moved is None
+        if scratch:
+            st.cross_parts = [None, None]
+        mask = st.self_bits
+        for g in GROUPS:
+            if self._others(g, i) == 0:  # nothing of this group can block its rays
+                st.cross_parts[g] = np.full_like(st.self_bits, 0xFFFFFFFF)
+                continue
+            part = st.cross_parts[g]
+            if not scratch and not moved.any() and (g == 0 or n_moved == 0):
+                # still receivers and still occluders: this part cannot have changed
+                counters["rays_skipped_static"] += st.self_bits.size // self.W * len(self.points)
+                per["rays_skipped_static"] += st.self_bits.size // self.W * len(self.points)
+            elif (scratch or moved.mean() > REBAKE_FRACTION) and self._cross_by_sweep(i, g, mask, moved):
+                # from scratch, or most of its receivers moved (a rigid motion moves them all): the
+                # sweep, when that costs less than the group grid's beams
+                part = np.zeros_like(st.self_bits)
+                _add(counters, self._cross_sweep(i, g, allpos, part, mask), "cross", per)
+                counters["cross_sweeps"] += 1
+            elif scratch:
+                part = np.zeros_like(st.self_bits)
+                _add(counters, self._trace(self.world_grids[g], st.world_pos, st.world_nrm, self.directions(i), part,
+                                           self._tmax_world(), offset_scale(st.world_pos),
+                                           np.full(len(st.world_pos), i, np.int32), mask, self.orders[i]),
+                     "cross", per)
+            else:
+                s, _ = self._retrace(self.world_grids[g], st.world_pos, st.world_nrm, self.directions(i), part, moved,
+                                     self._tmax_world(), offset_scale(st.world_pos),
+                                     np.full(len(st.world_pos), i, np.int32), mask, self.orders[i],
+                                     None if moved.any() else self._front(i))
+                _add(counters, s, "cross", per)
+            st.cross_parts[g] = part
+            mask = np.ascontiguousarray(st.self_bits & part)  # the next group traces what this leaves open
+        st.cross_bits = st.cross_parts[0] & st.cross_parts[1]
 
     def _retrace(self, g, pos, nrm, dirs, bits, moved, tmax, scale, exclude, mask, order, front=None):
         m = np.ascontiguousarray(moved, dtype=np.uint8)
@@ -274,17 +330,13 @@ class DynamicScene:
             self.states.append(ObjectState(lp, ln, wp, wn, R, S, C))
         if self._multi:
             allpos = np.concatenate([st.world_pos for st in self.states])
-            self.world_grid = core.Grid(allpos, self._faces_world, self._face_object, 0.0, self.threads)
-            for i, st in enumerate(self.states):
-                st.cross_bits = np.zeros_like(st.self_bits)
-                if self._cross_by_sweep(i):
-                    s = self._cross_sweep(i, allpos)
-                    counters["cross_sweeps"] += 1
-                else:
-                    s = self._trace(self.world_grid, st.world_pos, st.world_nrm, self.directions(i), st.cross_bits,
-                                    self._tmax_world(), offset_scale(st.world_pos),
-                                    np.full(len(st.world_pos), i, np.int32), st.self_bits, self.orders[i])
-                _add(counters, s, "cross", per[i])
+            for g in GROUPS:
+                sel = self._face_group == g
+                self.world_grids[g] = (core.Grid(allpos, np.ascontiguousarray(self._faces_world[sel]),
+                                                 np.ascontiguousarray(self._face_object[sel]), 0.0, self.threads)
+                                       if sel.any() else None)
+            for i in range(len(self.objects)):
+                self._cross_parts(i, allpos, counters, per[i])
         self.t = float(t)
         return StepReport(self.t, counters, time.perf_counter() - t0, per)
 
@@ -339,9 +391,19 @@ class DynamicScene:
                 changed.append(np.asarray(words, np.int64) + self.offsets[i] * self.W)
         if self._multi:
             allpos = np.concatenate([n[2] for n in new])
-            n_moved = self.world_grid.update(allpos, self.threads)
+            for i, st in enumerate(self.states):
+                wp, wn = new[i][2], new[i][3]
+                if self._group[i] == 0 and not (wp is st.world_pos and wn is st.world_nrm) and not (
+                        np.array_equal(wp, st.world_pos) and np.array_equal(wn, st.world_nrm)):
+                    # an object without animation moved after all: its group's grid and every
+                    # part traced against it are stale, so the state is baked afresh
+                    rep = self.bake_full(t)
+                    rep.counters["full_rebakes"] += 1
+                    return rep
+            g1 = self.world_grids[1]
+            n_moved = g1.update(allpos, self.threads) if g1 is not None else 0
             counters["triangles_moved"] += n_moved
-            counters["dirty_cells"] += self.world_grid.dirty_cells
+            counters["dirty_cells"] += g1.dirty_cells if g1 is not None else 0
             for i, (o, st) in enumerate(zip(self.objects, self.states)):
                 _, _, wp, wn, R = new[i]
                 rotated = not np.array_equal(R, st.rotation)
@@ -359,17 +421,7 @@ class DynamicScene:
                     counters["rays_skipped_static"] += o.n_vertices * len(self.points)
                     per[i]["rays_skipped_static"] += o.n_vertices * len(self.points)
                     continue
-                if moved.mean() > REBAKE_FRACTION and self._cross_by_sweep(i, moved):
-                    # most of its receivers moved (a rigid motion moves them all): their cross rays
-                    # from scratch, by the sweep, when that costs less than retracing them
-                    s = self._cross_sweep(i, allpos)
-                    counters["cross_sweeps"] += 1
-                    _add(counters, s, "cross", per[i])
-                    continue
-                s, _ = self._retrace(self.world_grid, wp, wn, self.directions(i), st.cross_bits, moved,
-                                     self._tmax_world(), offset_scale(wp), np.full(len(wp), i, np.int32),
-                                     st.self_bits, self.orders[i], None if moved.any() else self._front(i))
-                _add(counters, s, "cross", per[i])
+                self._cross_parts(i, allpos, counters, per[i], moved, n_moved)
             for i, st in enumerate(self.states):
                 diff = np.flatnonzero(((st.self_bits & st.cross_bits) != before[i]).ravel())
                 changed.append(diff + self.offsets[i] * self.W)

@@ -62,6 +62,7 @@ class _Piece:
         self._n = np.ascontiguousarray(normals[used])
         self.n_vertices, self.n_faces = len(used), len(self.faces)
         self._motion = np.eye(4) if motion is None else motion
+        self.is_animated = motion is not None  # a piece without motion occludes as a still object
 
     def local_vertices(self, t):
         return self.rest_vertices.copy()
