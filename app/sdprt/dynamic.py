@@ -246,6 +246,23 @@ class DynamicScene:
                                            self._tmax_world(), offset_scale(st.world_pos),
                                            np.full(len(st.world_pos), i, np.int32), mask, self.orders[i]),
                      "cross", per)
+            elif g == 0:
+                # the still group's grid never changes: only the moved receivers' rays, traced anew
+                # (their offsets scaled as for the whole object, in its processing order)
+                idx = np.flatnonzero(moved)
+                rank = np.full(len(moved), -1, np.int64)
+                rank[idx] = np.arange(len(idx))
+                order = rank[self.orders[i]]
+                sub = np.zeros((len(idx), self.W), np.uint32)
+                _add(counters, self._trace(self.world_grids[g], np.ascontiguousarray(st.world_pos[idx]),
+                                           np.ascontiguousarray(st.world_nrm[idx]), self.directions(i), sub,
+                                           self._tmax_world(), offset_scale(st.world_pos),
+                                           np.full(len(idx), i, np.int32), np.ascontiguousarray(mask[idx]),
+                                           np.ascontiguousarray(order[order >= 0])),
+                     "cross", per)
+                part[idx] = sub
+                counters["rays_skipped_static"] += (len(moved) - len(idx)) * len(self.points)
+                per["rays_skipped_static"] += (len(moved) - len(idx)) * len(self.points)
             else:
                 s, _ = self._retrace(self.world_grids[g], st.world_pos, st.world_nrm, self.directions(i), part, moved,
                                      self._tmax_world(), offset_scale(st.world_pos),
