@@ -146,8 +146,12 @@ def test_an_object_that_said_it_was_still_and_moved_gets_a_full_bake():
     scene = Scripted([sheet_obj, liar])
     d = DynamicScene(scene, x, w)
     d.bake_full(0)
+    b0 = d.bits()
     rep = d.step(1)
     assert rep.counters["full_rebakes"] == 1
+    # what changed is reported as for any step (the viewer uploads just those words)
+    assert np.array_equal(np.sort(rep.changed_words), np.flatnonzero((b0 != d.bits()).ravel()))
+    assert rep.counters["words_changed"] == len(rep.changed_words) > 0
     full = DynamicScene(scene, x, w)
     full.bake_full(1)
     assert np.array_equal(d.bits(), full.bits())

@@ -416,6 +416,10 @@ class DynamicScene:
                     # part traced against it are stale, so the state is baked afresh
                     rep = self.bake_full(t)
                     rep.counters["full_rebakes"] += 1
+                    rep.changed_words = np.concatenate(
+                        [np.flatnonzero(((s.self_bits & s.cross_bits) != before[j]).ravel()) + self.offsets[j] * self.W
+                         for j, s in enumerate(self.states)])
+                    rep.counters["words_changed"] = int(len(rep.changed_words))
                     return rep
             g1 = self.world_grids[1]
             n_moved = g1.update(allpos, self.threads) if g1 is not None else 0
