@@ -334,85 +334,69 @@ def test_open_rays_of_still_receivers_meet_only_the_moved_triangles():
         assert np.array_equal(d.bits(), full.bits()), f"step {t}"
 
 
-def test_under_a_still_roof_only_the_rays_it_leaves_open_are_asked_of_the_ball():
-    # the same ball under a roof and over a sheet, the roof and the sheet saying they never move:
-    # the sheet's rays the roof blocks are settled once, in the full bake; each step asks the
-    # ball's triangles only of the rays the roof leaves open, and traces in full exactly those of
-    # them the ball blocked before and does not block now
-    from sdprt import _core
-    from sdprt import visibility as V
-
-    x, w = designs.load(9)
+def roof_scene(declared_still: bool):
+    """A ball passing under a still roof, over a still sheet; with declared_still the roof and the
+    sheet say they never move. Returns the scene's objects and the three meshes."""
     sheet = trimesh.creation.box((3, 0.05, 3)).subdivide().subdivide().subdivide()
     roof = trimesh.creation.box((1.2, 0.05, 1.2)).apply_translation((0, 1.2, 0))
     ball = trimesh.creation.icosphere(2, radius=0.25)
     objs = [still("sheet", sheet), still("roof", roof), translated("ball", ball, lambda t: [-0.3 + 0.3 * t, 0.5, 0.0])]
-    for o in objs[:2]:
-        o.is_animated = False
-    d = DynamicScene(Scripted(objs), x, w, cross="grid")
-    d.bake_full(0)
-    sh = d.states[0]
-
-    def blocked_by(faces, pos, mask):
-        g = _core.Grid(pos, np.asarray(faces, np.int32), None, 0.0, 1)
-        b = np.zeros_like(sh.self_bits)
-        _core.trace(g, sh.world_pos, sh.world_nrm, d.directions(0), b, 0, len(b), d._tmax_world(),
-                    V.offset_scale(sh.world_pos), None, mask, "grid", 1, None)
-        front = (sh.world_nrm @ d.directions(0).T) > 0
-        return V.unpack_bits(mask, len(x)) & front & ~V.unpack_bits(b, len(x))
-
-    roof_open = ~blocked_by(roof.faces, d.states[1].world_pos, sh.self_bits)
-    assert np.array_equal(V.unpack_bits(sh.cross_parts[0], len(x)) | ~V.unpack_bits(sh.self_bits, len(x)),
-                          roof_open | ~V.unpack_bits(sh.self_bits, len(x)))
-    for t in range(1, 4):
-        before = blocked_by(ball.faces, d.states[2].world_pos.copy(), sh.self_bits) & roof_open
-        rep = d.step(t)
-        after = blocked_by(ball.faces, d.states[2].world_pos, sh.self_bits)
-        s = rep.by_object[0]
-        expected = int((before & ~after).sum())
-        assert expected > 0
-        assert s["rays_traced_cross"] - s["rays_traced_moved_only"] == expected, (t, s, expected)
-        assert rep.by_object[1]["rays_traced_cross"] == 0  # the roof's rays meet only the ball's...
-        full = DynamicScene(Scripted(objs), x, w)
-        full.bake_full(t)
-        assert np.array_equal(d.bits(), full.bits()), f"step {t}"
+    if declared_still:
+        for o in objs[:2]:
+            o.is_animated = False
+    return objs, sheet, roof, ball
 
 
-def test_still_receivers_trace_in_full_only_what_the_moved_object_blocked_before_and_not_now():
-    # a ball passes under a still roof, over a still sheet: a ray of the sheet the roof blocks is
-    # blocked whatever the ball does, so it is traced in full only where the ball blocked it
-    # before the step and does not block it after. The count of full traces is exactly that set,
-    # computed here from the ball alone, before and after (the same floats: the scene's own world
-    # coordinates)
+def blocked_by(d, i, faces, pos, mask):
+    """(V, N) bool: the rays of object i of DynamicScene d, in front and open in `mask`, that the
+    triangles `faces` at world positions `pos` block (the scene's own floats and offsets)."""
     from sdprt import _core
     from sdprt import visibility as V
 
+    st = d.states[i]
+    g = _core.Grid(pos, np.asarray(faces, np.int32), None, 0.0, 1)
+    b = np.zeros_like(st.self_bits)
+    _core.trace(g, st.world_pos, st.world_nrm, d.directions(i), b, 0, len(b), d._tmax_world(),
+                V.offset_scale(st.world_pos), None, mask, "grid", 1, None)
+    front = (st.world_nrm @ d.directions(i).T) > 0
+    n = len(d.points)
+    return V.unpack_bits(mask, n) & front & ~V.unpack_bits(b, n)
+
+
+@pytest.mark.parametrize("declared_still", [False, True])
+def test_still_receivers_trace_in_full_only_what_the_moved_object_blocked_before_and_not_now(declared_still):
+    # a ball passes under a still roof, over a still sheet: a ray of the sheet the roof blocks is
+    # blocked whatever the ball does, so it is traced in full only where the ball blocked it
+    # before the step and does not block it after. The count of full traces is exactly that set,
+    # computed here from the ball alone, before and after. When the roof and the sheet say they
+    # never move, the roof's blocked rays are settled once, in the full bake (the still group's
+    # part), and each step asks the ball only of the rays the roof leaves open: the set shrinks to
+    # those
+    from sdprt import visibility as V
+
     x, w = designs.load(9)
-    sheet = trimesh.creation.box((3, 0.05, 3)).subdivide().subdivide().subdivide()
-    roof = trimesh.creation.box((1.2, 0.05, 1.2)).apply_translation((0, 1.2, 0))
-    ball = trimesh.creation.icosphere(2, radius=0.25)
-    scene = Scripted([still("sheet", sheet), still("roof", roof),
-                      translated("ball", ball, lambda t: [-0.3 + 0.3 * t, 0.5, 0.0])])
-    d = DynamicScene(scene, x, w, cross="grid")
+    objs, sheet, roof, ball = roof_scene(declared_still)
+    d = DynamicScene(Scripted(objs), x, w, cross="grid")
     d.bake_full(0)
-
-    def blocked_by_ball(st_sheet, ball_pos):
-        g = _core.Grid(ball_pos, np.asarray(ball.faces, np.int32), None, 0.0, 1)
-        b = np.zeros_like(st_sheet.self_bits)
-        _core.trace(g, st_sheet.world_pos, st_sheet.world_nrm, d.directions(0), b, 0, len(b), d._tmax_world(),
-                    V.offset_scale(st_sheet.world_pos), None, st_sheet.self_bits, "grid", 1, None)
-        front = (st_sheet.world_nrm @ d.directions(0).T) > 0
-        return V.unpack_bits(st_sheet.self_bits, len(x)) & front & ~V.unpack_bits(b, len(x))
-
+    sh = d.states[0]
+    roof_open = ~blocked_by(d, 0, roof.faces, d.states[1].world_pos, sh.self_bits)
+    if declared_still:
+        closed = ~V.unpack_bits(sh.self_bits, len(x))
+        assert np.array_equal(V.unpack_bits(sh.cross_parts[0], len(x)) | closed, roof_open | closed)
     for t in range(1, 4):
-        before = blocked_by_ball(d.states[0], d.states[2].world_pos.copy())
+        before = blocked_by(d, 0, ball.faces, d.states[2].world_pos.copy(), sh.self_bits)
+        if declared_still:
+            before &= roof_open
         rep = d.step(t)
-        after = blocked_by_ball(d.states[0], d.states[2].world_pos)
+        after = blocked_by(d, 0, ball.faces, d.states[2].world_pos, sh.self_bits)
         s = rep.by_object[0]
         expected = int((before & ~after).sum())
         assert expected > 0
         assert s["rays_traced_cross"] - s["rays_traced_moved_only"] == expected, (t, s, expected)
-        full = DynamicScene(scene, x, w)
+        if declared_still:
+            # the roof's rays toward the ball all end on the still sheet below: none is asked
+            assert rep.by_object[1]["rays_traced_cross"] == 0
+        full = DynamicScene(Scripted(objs), x, w)
         full.bake_full(t)
         assert np.array_equal(d.bits(), full.bits()), f"step {t}"
 
