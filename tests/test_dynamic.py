@@ -93,19 +93,26 @@ def make_scene(seed, n_objects=3, max_distance=None, still_objects=()):
     return Scripted(objs, max_distance)
 
 
+def steps_equal_full(scene, x, w, times, **kw):
+    """Bake time 0, then step through `times`; each state must equal a full bake of it and report
+    as many changed words as it lists. Yields (t, report, stepped scene, full bake)."""
+    inc = DynamicScene(scene, x, w, **kw)
+    inc.bake_full(0)
+    for t in times:
+        rep = inc.step(t)
+        full = DynamicScene(scene, x, w)
+        full.bake_full(t)
+        assert np.array_equal(inc.bits(), full.bits()), f"step {t}"
+        assert rep.counters["words_changed"] == len(rep.changed_words)
+        yield t, rep, inc, full
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_incremental_equals_full_under_random_motion(seed):
     x, w = designs.load(7)
     scene = make_scene(seed, max_distance=None if seed % 2 else 1.5)
-    inc = DynamicScene(scene, x, w)
-    inc.bake_full(0)
-    for t in range(1, 6):
-        rep = inc.step(t)
-        full = DynamicScene(scene, x, w)
-        full.bake_full(t)
-        assert np.array_equal(inc.bits(), full.bits()), f"seed {seed} step {t}"
-        # the changed words the step reports are exactly where the bits changed
-        assert rep.counters["words_changed"] == len(rep.changed_words)
+    for _ in steps_equal_full(scene, x, w, range(1, 6)):
+        pass
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -117,14 +124,7 @@ def test_incremental_equals_full_with_still_occluders(seed):
     x, w = designs.load(7)
     still_objects = (0, 3) if seed % 2 else (0,)
     scene = make_scene(seed, n_objects=4, max_distance=None if seed % 3 else 1.5, still_objects=still_objects)
-    inc = DynamicScene(scene, x, w, cross="grid" if seed % 2 else "auto")
-    inc.bake_full(0)
-    for t in range(1, 5):
-        rep = inc.step(t)
-        full = DynamicScene(scene, x, w)
-        full.bake_full(t)
-        assert np.array_equal(inc.bits(), full.bits()), f"seed {seed} step {t}"
-        assert rep.counters["words_changed"] == len(rep.changed_words)
+    for t, rep, inc, full in steps_equal_full(scene, x, w, range(1, 5), cross="grid" if seed % 2 else "auto"):
         for i in still_objects:
             assert rep.by_object[i]["rays_traced_self"] == 0
             assert rep.by_object[i]["rays_skipped_static"] >= scene.objects[i].n_vertices * len(x)

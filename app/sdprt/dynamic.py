@@ -53,6 +53,11 @@ def _popcount(bits: np.ndarray) -> int:
     return int(np.unpackbits(np.ascontiguousarray(bits).view(np.uint8)).sum())
 
 
+def _count(total: dict, per_object: dict, key: str, n: int) -> None:
+    total[key] += n
+    per_object[key] += n
+
+
 def _add(total: dict, s: dict, kind: str, per_object: dict | None = None) -> None:
     for d in (total, per_object) if per_object is not None else (total,):
         d[f"rays_traced_{kind}"] += s["rays_traced"]
@@ -215,6 +220,26 @@ class DynamicScene:
         return self._sweep(allpos, faces, st.world_pos, st.world_nrm, self.directions(i), self._tmax_world(),
                            self.orders[i], part, mask=mask)
 
+    def _trace_receivers(self, i: int, g: int, part: np.ndarray, mask: np.ndarray, idx: np.ndarray | None) -> dict:
+        """Object i's rays against group g's grid from scratch, for its receivers idx (all when
+        None), written into their rows of `part`: offsets scaled as for the whole object, in its
+        processing order."""
+        st = self.states[i]
+        if idx is None:
+            return self._trace(self.world_grids[g], st.world_pos, st.world_nrm, self.directions(i), part,
+                               self._tmax_world(), offset_scale(st.world_pos),
+                               np.full(len(st.world_pos), i, np.int32), mask, self.orders[i])
+        rank = np.full(len(st.world_pos), -1, np.int64)
+        rank[idx] = np.arange(len(idx))
+        order = rank[self.orders[i]]
+        sub = np.zeros((len(idx), self.W), np.uint32)
+        s = self._trace(self.world_grids[g], np.ascontiguousarray(st.world_pos[idx]),
+                        np.ascontiguousarray(st.world_nrm[idx]), self.directions(i), sub, self._tmax_world(),
+                        offset_scale(st.world_pos), np.full(len(idx), i, np.int32), np.ascontiguousarray(mask[idx]),
+                        np.ascontiguousarray(order[order >= 0]))
+        part[idx] = sub
+        return s
+
     def _cross_parts(self, i: int, allpos: np.ndarray, counters: dict, per: dict, moved: np.ndarray | None = None,
                      n_moved: int = 0) -> None:
         """Object i's rays between objects, group by group: from scratch (moved None), or a
@@ -232,8 +257,7 @@ class DynamicScene:
             part = st.cross_parts[g]
             if not scratch and not moved.any() and (g == 0 or n_moved == 0):
                 # still receivers and still occluders: this part cannot have changed
-                counters["rays_skipped_static"] += st.self_bits.size // self.W * len(self.points)
-                per["rays_skipped_static"] += st.self_bits.size // self.W * len(self.points)
+                _count(counters, per, "rays_skipped_static", self.objects[i].n_vertices * len(self.points))
             elif (scratch or moved.mean() > REBAKE_FRACTION) and self._cross_by_sweep(i, g, mask, moved):
                 # from scratch, or most of its receivers moved (a rigid motion moves them all): the
                 # sweep, when that costs less than the group grid's beams
@@ -242,27 +266,12 @@ class DynamicScene:
                 counters["cross_sweeps"] += 1
             elif scratch:
                 part = np.zeros_like(st.self_bits)
-                _add(counters, self._trace(self.world_grids[g], st.world_pos, st.world_nrm, self.directions(i), part,
-                                           self._tmax_world(), offset_scale(st.world_pos),
-                                           np.full(len(st.world_pos), i, np.int32), mask, self.orders[i]),
-                     "cross", per)
+                _add(counters, self._trace_receivers(i, g, part, mask, None), "cross", per)
             elif g == 0:
                 # the still group's grid never changes: only the moved receivers' rays, traced anew
-                # (their offsets scaled as for the whole object, in its processing order)
                 idx = np.flatnonzero(moved)
-                rank = np.full(len(moved), -1, np.int64)
-                rank[idx] = np.arange(len(idx))
-                order = rank[self.orders[i]]
-                sub = np.zeros((len(idx), self.W), np.uint32)
-                _add(counters, self._trace(self.world_grids[g], np.ascontiguousarray(st.world_pos[idx]),
-                                           np.ascontiguousarray(st.world_nrm[idx]), self.directions(i), sub,
-                                           self._tmax_world(), offset_scale(st.world_pos),
-                                           np.full(len(idx), i, np.int32), np.ascontiguousarray(mask[idx]),
-                                           np.ascontiguousarray(order[order >= 0])),
-                     "cross", per)
-                part[idx] = sub
-                counters["rays_skipped_static"] += (len(moved) - len(idx)) * len(self.points)
-                per["rays_skipped_static"] += (len(moved) - len(idx)) * len(self.points)
+                _add(counters, self._trace_receivers(i, g, part, mask, idx), "cross", per)
+                _count(counters, per, "rays_skipped_static", (len(moved) - len(idx)) * len(self.points))
             else:
                 s, _ = self._retrace(self.world_grids[g], st.world_pos, st.world_nrm, self.directions(i), part, moved,
                                      self._tmax_world(), offset_scale(st.world_pos),
@@ -380,8 +389,7 @@ class DynamicScene:
                 moved = (np.any(lp != st.local_pos, axis=1) | np.any(ln != st.local_nrm, axis=1))
             if not moved.any():
                 self_changed.append(np.zeros(o.n_vertices, bool))
-                counters["rays_skipped_static"] += o.n_vertices * len(self.points)
-                per[i]["rays_skipped_static"] += o.n_vertices * len(self.points)
+                _count(counters, per[i], "rays_skipped_static", o.n_vertices * len(self.points))
                 continue
             if moved.mean() > REBAKE_FRACTION:
                 # most receivers moved: a fresh grid and a full trace cost less than an update
@@ -416,9 +424,7 @@ class DynamicScene:
                     # part traced against it are stale, so the state is baked afresh
                     rep = self.bake_full(t)
                     rep.counters["full_rebakes"] += 1
-                    rep.changed_words = np.concatenate(
-                        [np.flatnonzero(((s.self_bits & s.cross_bits) != before[j]).ravel()) + self.offsets[j] * self.W
-                         for j, s in enumerate(self.states)])
+                    rep.changed_words = self._changed_words(before)
                     rep.counters["words_changed"] = int(len(rep.changed_words))
                     return rep
             g1 = self.world_grids[1]
@@ -439,13 +445,10 @@ class DynamicScene:
                     self._fronts[i] = None  # its receivers' hemispheres turned
                 st.world_pos, st.world_nrm = wp, wn
                 if not moved.any() and n_moved == 0:
-                    counters["rays_skipped_static"] += o.n_vertices * len(self.points)
-                    per[i]["rays_skipped_static"] += o.n_vertices * len(self.points)
+                    _count(counters, per[i], "rays_skipped_static", o.n_vertices * len(self.points))
                     continue
                 self._cross_parts(i, allpos, counters, per[i], moved, n_moved)
-            for i, st in enumerate(self.states):
-                diff = np.flatnonzero(((st.self_bits & st.cross_bits) != before[i]).ravel())
-                changed.append(diff + self.offsets[i] * self.W)
+            changed.append(self._changed_words(before))
         else:
             self.states[0].rotation = new[0][4]
             self.states[0].world_pos, self.states[0].world_nrm = new[0][2], new[0][3]
@@ -453,6 +456,11 @@ class DynamicScene:
         counters["words_changed"] = int(len(cw))
         self.t = float(t)
         return StepReport(self.t, counters, time.perf_counter() - t0, per, cw)
+
+    def _changed_words(self, before: list) -> np.ndarray:
+        """Flat indices into bits() of the words that differ from `before` (each object's S & C)."""
+        return np.concatenate([np.flatnonzero(((st.self_bits & st.cross_bits) != b).ravel()) + self.offsets[i] * self.W
+                               for i, (st, b) in enumerate(zip(self.states, before))])
 
     # -- results -----------------------------------------------------------------------------
     def bits(self) -> np.ndarray:
