@@ -108,29 +108,43 @@ def test_bake_cli_cuda_exit_code_without_device(tmp_path):
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "cannot run" in r.stderr
 
 
+class _RuleOnHost:
+    """sdprt._core with cuda_retrace replaced by the same rule run on the host (retrace_rule)."""
+
+    def __init__(self, core):
+        self._c = core
+        self.cuda_retrace = core.retrace_rule
+
+    def __getattr__(self, name):
+        return getattr(self._c, name)
+
+
 @gpu
 @pytest.mark.gpu
 @pytest.mark.parametrize("seed", range(3))
 def test_cuda_dynamic_scene_equals_cpu_under_random_motion(seed):
     """Issue 7 on the device: after random rigid motions and deformations, the cuda backend's
-    incremental bits equal the cpu backend's and a full bake's, and the changed words agree."""
+    incremental bits equal the cpu backend's and a full bake's, and the changed words agree; every
+    counter equals that of the same rule run on the host (include/sdprt/retrace.h), ray for ray."""
     from test_dynamic import make_scene
 
-    from sdprt import designs
+    from sdprt import _core, designs
     from sdprt.dynamic import DynamicScene
 
     x, w = designs.load(7)
-    scene = make_scene(seed, max_distance=None if seed % 2 else 1.5)
+    scene = make_scene(seed, n_objects=4, max_distance=None if seed % 2 else 1.5, still_objects=(0,) if seed else ())
     dev = DynamicScene(scene, x, w, backend="cuda")
+    rule = DynamicScene(scene, x, w, backend="cuda")
+    rule._core = _RuleOnHost(_core)
     cpu = DynamicScene(scene, x, w, backend="cpu")
-    dev.bake_full(0)
-    cpu.bake_full(0)
+    for d in (dev, rule, cpu):
+        d.bake_full(0)
     assert np.array_equal(dev.bits(), cpu.bits())
     for t in range(1, 6):
-        ra, rb = dev.step(t), cpu.step(t)
+        ra, rr, rb = dev.step(t), rule.step(t), cpu.step(t)
         assert np.array_equal(dev.bits(), cpu.bits()), f"seed {seed} step {t}"
         assert np.array_equal(np.sort(ra.changed_words), np.sort(rb.changed_words))
-        assert ra.counters["rays_traced_cross"] == rb.counters["rays_traced_cross"]
+        assert ra.counters == rr.counters, (seed, t)
         full = DynamicScene(scene, x, w, backend="cuda")
         full.bake_full(t)
         assert np.array_equal(dev.bits(), full.bits())

@@ -544,24 +544,49 @@ def test_cuda_backend_refused_clearly_without_device():
     assert DynamicScene(make_scene(0), x, w, backend="auto").backend == "cpu"
 
 
-def test_cuda_wiring_with_the_host_standing_in_for_the_device(monkeypatch):
-    """What DynamicScene hands the device, checked without one: a stand-in for _core.cuda_retrace
-    that runs the host's retrace on the same arguments (moved=None: every receiver moved) must give
-    the cpu backend's bits, counters and changed words step for step. The kernel itself is tested
-    on a GPU (tests/test_cuda.py)."""
+@pytest.fixture
+def device_rule(monkeypatch):
+    """The cuda backend of dynamic scenes with the kernel's rule (include/sdprt/retrace.h) run on
+    the host by _core.retrace_rule in its place: everything the device computes but the launch, the
+    grid's mirror and the transfers (which tests/test_cuda.py checks on a GPU). Lists, per call,
+    whether it was a full trace (moved=None)."""
     from sdprt import _core, backend_info
 
-    calls = {"full": 0, "inc": 0}
+    calls = []
 
-    def stand_in(g, pos, nrm, dirs, bits, moved, r0, r1, tmax, scale, exclude=None, mask=None, order=None):
-        calls["full" if moved is None else "inc"] += 1
-        m = np.ones(len(pos), np.uint8) if moved is None else moved
-        return _core.retrace(g, pos, nrm, dirs, bits, m, r0, r1, tmax, scale, exclude, mask, 1, order)
+    def rule(g, pos, nrm, dirs, bits, moved, *rest, **kw):
+        calls.append(moved is None)
+        return _core.retrace_rule(g, pos, nrm, dirs, bits, moved, *rest, **kw)
 
     real_status = backend_info.status
-    monkeypatch.setattr(_core, "cuda_retrace", stand_in, raising=False)
+    monkeypatch.setattr(_core, "cuda_retrace", rule)
     monkeypatch.setattr(backend_info, "status",
                         lambda n: {"compiled": True, "available": True, "reason": ""} if n == "cuda" else real_status(n))
+    return calls
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_device_rule_steps_equal_full_bakes_under_random_motion(seed, device_rule):
+    # the invariant for the cuda backend's rule: random rigid motion and deformation, with none, one
+    # or two still occluders, max_distance on and off; every step equals the host's full bake, the
+    # changed words are exactly the words that differ, and the rule settles rays by the moved
+    # triangles alone and skips rays that meet no dirty cell
+    x, w = designs.load(7)
+    still_objects = ((), (0,), (0, 3))[seed % 3]
+    scene = make_scene(seed, n_objects=4, max_distance=None if seed % 2 else 1.5, still_objects=still_objects)
+    totals = dict.fromkeys(("rays_traced_moved_only", "rays_skipped_clean"), 0)
+    for t, rep, inc, full in steps_equal_full(scene, x, w, range(1, 6), backend="cuda"):
+        assert inc.backend == "cuda"
+        for k in totals:
+            totals[k] += rep.counters.get(k, 0)
+    assert True in device_rule and False in device_rule  # full traces and incremental ones
+    assert totals["rays_skipped_clean"] > 0 and totals["rays_traced_moved_only"] > 0, totals
+
+
+def test_device_rule_agrees_with_the_host_step_for_step(device_rule):
+    # the two routes to the same bits, side by side: the host's (beams) and the device's rule (ray by
+    # ray through the dirty cells, then the grid); the same bits and changed words at every step,
+    # and the same full traces
     x, w = designs.load(7)
     scene = make_scene(3)
     dev = DynamicScene(scene, x, w, backend="cuda")
@@ -573,8 +598,55 @@ def test_cuda_wiring_with_the_host_standing_in_for_the_device(monkeypatch):
         ra, rb = dev.step(t), cpu.step(t)
         assert np.array_equal(dev.bits(), cpu.bits()), t
         assert np.array_equal(np.sort(ra.changed_words), np.sort(rb.changed_words)), t
-        assert ra.rays_traced == rb.rays_traced, t
-    assert calls["full"] > 0 and calls["inc"] > 0
+    assert True in device_rule and False in device_rule
+
+
+def test_device_rule_counts_what_it_skips():
+    # the rule on one grid, by hand: a ball over a floor, the ball moved a little; the floor's
+    # receivers are still. Every counted ray is accounted for once; receivers whose dirty sphere is
+    # behind them are skipped whole (clean); rays settled by the moved triangles alone are counted as
+    # traced too; the result equals a full trace of the new state; a second call with nothing dirty
+    # changes nothing and traces nothing
+    from sdprt import _core
+    from sdprt.visibility import offset_scale
+
+    x, _ = designs.load(9)
+    W = (len(x) + 31) // 32
+    floor = trimesh.creation.box((4, 0.1, 4))
+    ball = trimesh.creation.icosphere(2, radius=0.4)
+    ball.apply_translation([0, 0.6, 0])
+    v = np.concatenate([floor.vertices, ball.vertices]).astype(np.float32)
+    f = np.concatenate([floor.faces, ball.faces + len(floor.vertices)]).astype(np.int32)
+    obj = np.concatenate([np.zeros(len(floor.faces)), np.ones(len(ball.faces))]).astype(np.int32)
+    g = _core.Grid(v, f, obj, 0.0, 1)
+    from sdprt.mesh import area_weighted_normals
+
+    pos = np.ascontiguousarray(v[: len(floor.vertices)])
+    nrm = np.ascontiguousarray(area_weighted_normals(floor.vertices, floor.faces))
+    ex = np.zeros(len(pos), np.int32)
+    scale = offset_scale(v)
+    bits = np.zeros((len(pos), W), np.uint32)
+    s0, _ = _core.retrace_rule(g, pos, nrm, x, bits, None, 0, len(pos), np.inf, scale, ex)
+    assert s0["rays_traced"] == int(np.count_nonzero(nrm @ x.T > 0)) and s0["rays_skipped_clean"] == 0
+    v2 = v.copy()
+    v2[len(floor.vertices):] += [0.3, 0.0, 0.0]
+    g.update(v2, 1)
+    new = bits.copy()
+    s1, changed = _core.retrace_rule(g, pos, nrm, x, new, np.zeros(len(pos), np.uint8), 0, len(pos), np.inf, scale, ex)
+    ref = np.zeros_like(bits)
+    _core.trace(_core.Grid(v2, f, obj, 0.0, 1), pos, nrm, x, ref, 0, len(pos), np.inf, scale, ex)
+    assert np.array_equal(new, ref)
+    assert np.array_equal(changed, np.flatnonzero((new != bits).ravel()))
+    assert s1["words_changed"] == len(changed) > 0
+    counted = s1["rays_traced"] + s1["rays_skipped_hemisphere"] + s1["rays_skipped_mask"] + s1["rays_skipped_clean"]
+    assert counted == len(pos) * len(x)
+    assert 0 < s1["rays_moved_only"] <= s1["rays_traced"] < s0["rays_traced"]
+    assert s1["rays_skipped_clean"] > 0
+    g.update(v2, 1)  # nothing moved: nothing dirty
+    again = new.copy()
+    s2, changed2 = _core.retrace_rule(g, pos, nrm, x, again, np.zeros(len(pos), np.uint8), 0, len(pos), np.inf,
+                                      scale, ex)
+    assert s2["rays_traced"] == 0 and len(changed2) == 0 and np.array_equal(again, new)
 
 
 @pytest.mark.parametrize("motion", ["bulge", "rigid"])

@@ -17,6 +17,7 @@
 #include "grid_cpu.h"
 #include "normals_cpu.h"
 #include "sweep_cpu.h"
+#include "retrace_rule_cpu.h"
 #include "trace_cpu.h"
 
 namespace nb = nanobind;
@@ -290,26 +291,40 @@ NB_MODULE(_core, m) {
       .def_prop_ro("entries", &HostSweep::entries)
       .def_prop_ro("seconds_binning", &HostSweep::seconds_binning);
 
+  // the device's incremental trace, and the same rule on the host (retrace_rule_cpu.h): one
+  // signature, so that a test can stand the one in for the other
+  auto device_rule = [](auto run) {
+    return [run](const HostGrid& g, In<float, 3> pos, In<double, 3> nrm, In<double, 3> dirs, Bits bits,
+                 std::optional<In1<uint8_t>> moved, int64_t r0, int64_t r1, float tmax, float scale,
+                 std::optional<In1<int32_t>> exclude, std::optional<Mask> mask, std::optional<In1<int64_t>> order,
+                 int threads) {
+      Receivers in = receivers(pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
+      if (moved && (int64_t)moved->shape(0) != in.count) throw std::invalid_argument("moved: expected one flag per receiver");
+      std::vector<uint64_t> changed;
+      TraceStats s;
+      {
+        nb::gil_scoped_release release;
+        s = run(g, in, moved ? moved->data() : nullptr, !moved, r0, r1, bits.data(), &changed, threads);
+      }
+      return nb::make_tuple(stats_dict(s), changed);
+    };
+  };
   m.def("cuda_retrace",
-        [](const HostGrid& g, In<float, 3> pos, In<double, 3> nrm, In<double, 3> dirs, Bits bits,
-           std::optional<In1<uint8_t>> moved, int64_t r0, int64_t r1, float tmax, float scale,
-           std::optional<In1<int32_t>> exclude,
-           std::optional<Mask> mask,
-           std::optional<In1<int64_t>> order) {
-          Receivers in = receivers(pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
-          if (moved && (int64_t)moved->shape(0) != in.count) throw std::invalid_argument("moved: expected one flag per receiver");
-          std::vector<uint64_t> changed;
-          TraceStats s;
-          {
-            nb::gil_scoped_release release;
-            s = cuda_retrace(g, in, moved ? moved->data() : nullptr, !moved, r0, r1, bits.data(), &changed);
-          }
-          return nb::make_tuple(stats_dict(s), changed);
-        },
+        device_rule([](const HostGrid& g, const Receivers& in, const uint8_t* moved, bool all, int64_t r0, int64_t r1,
+                       uint32_t* bits, std::vector<uint64_t>* changed, int) {
+          return cuda_retrace(g, in, moved, all, r0, r1, bits, changed);
+        }),
         "grid"_a, "positions"_a, "normals"_a, "directions"_a, "bits"_a, "moved"_a, "r0"_a, "r1"_a,
         "tmax"_a, "scale"_a, "exclude"_a = nb::none(), "mask"_a = nb::none(), "order"_a = nb::none(),
+        "threads"_a = 0,
         "retrace on the CUDA device over a mirror of the host grid; moved=None traces every ray of every "
-        "receiver (a full trace). Returns (stats, changed word indices).");
+        "receiver (a full trace). Returns (stats, changed word indices). threads: unused.");
+  m.def("retrace_rule", device_rule(retrace_rule_host),
+        "grid"_a, "positions"_a, "normals"_a, "directions"_a, "bits"_a, "moved"_a, "r0"_a, "r1"_a,
+        "tmax"_a, "scale"_a, "exclude"_a = nb::none(), "mask"_a = nb::none(), "order"_a = nb::none(),
+        "threads"_a = 0,
+        "cuda_retrace's rule (include/sdprt/retrace.h) run ray by ray on the host, over the host grid: "
+        "the same arguments and results, with or without a device.");
 
   // which form of the host's hand-vectorized loops this build runs (each has a scalar twin)
 #if defined(__SSE2__)

@@ -59,9 +59,10 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
 // updated in place by HostGrid, the one home of the grid's update); its arrays, the dirty set with
 // its distance field included, are mirrored on the device for the call. Receivers flagged in
 // `moved` (all of them when `all_moved`) trace every ray; the others only the rays that reach a
-// dirty cell, by the rules of retrace_host (include/sdprt/trace.h). The bits are updated in
-// place: only the words that changed come back from the device, and their flat indices are
-// appended to `changed` in increasing order. Bits equal retrace_host's.
+// dirty cell, by the rule of include/sdprt/retrace.h (which retrace_rule_host runs on the host, for
+// the tests). The bits are updated in place: only the words that changed come back from the
+// device, and their flat indices are appended to `changed` in increasing order. Bits equal
+// retrace_host's.
 TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t* moved, bool all_moved,
                         int64_t r0, int64_t r1, uint32_t* bits, std::vector<uint64_t>* changed);
 

@@ -1,7 +1,7 @@
 // The incremental trace of a dynamic scene on the device (cuda_api.h says what it promises). One
-// warp per (receiver, word), as in trace_cuda.cu; each lane decides its ray by the rules of
-// retrace_host (trace_cpu.cpp) with the same shared code: dirty_sphere, dirty_out_of_reach,
-// make_cone_filter, blocked_by_moved over the dirty set, occluded_grid over the whole grid.
+// warp per (receiver, word), as in trace_cuda.cu; each lane decides its ray by the shared rule of
+// include/sdprt/retrace.h (blocked_by_moved over the dirty set, occluded_grid over the whole grid),
+// which cpu/retrace_rule_cpu.cpp runs ray by ray on the host, so that it is tested without a device.
 #include <cuda_runtime.h>
 
 #include <algorithm>
@@ -10,7 +10,7 @@
 #include <vector>
 
 #include <sdprt/bits.h>
-#include <sdprt/trace.h>
+#include <sdprt/retrace.h>
 
 #include "cuda_api.h"
 #include "device.cuh"
@@ -61,8 +61,6 @@ struct DeviceGridMirror {
   }
 };
 
-enum Counter { kTraced, kHemisphere, kMask, kClean, kChanged, kMovedOnly, kCounters };
-
 struct RetraceArgs {
   GridView g, dirty;
   DirtySphere sphere;
@@ -79,8 +77,10 @@ struct RetraceArgs {
   bool all_moved;
   uint32_t* bits;
   uint64_t* changed;
-  unsigned long long* counters;
+  unsigned long long* counters;  // kRayKinds of them, then the changed words
 };
+
+constexpr int kChanged = kRayKinds;
 
 __global__ void retrace_words(RetraceArgs a) {
   const int W = words_per_vertex(a.n_dirs);
@@ -90,64 +90,27 @@ __global__ void retrace_words(RetraceArgs a) {
   const int w = (int)(warp % W);
   if (i >= a.r1) return;  // whole warps leave together: warp-uniform
   const int64_t r = a.order ? a.order[i] : i;
-  const double* n = a.nrm + 3 * r;
-  const V3 o = receiver_origin(a.pos + 3 * r, n, a.scale);
-  const bool full = a.all_moved || (a.moved && a.moved[r]);
-  // none of the receiver's rays can have changed: its words stay, its rays are counted by rule
-  const bool skip = !full && (!a.sphere.any || dirty_out_of_reach(a.sphere, o, n, a.tmax));
+  const RetraceReceiver rc = retrace_receiver(a.sphere, a.pos + 3 * r, a.nrm + 3 * r, a.scale, a.tmax,
+                                              a.exclude ? a.exclude[r] : -1, a.all_moved || (a.moved && a.moved[r]));
   const size_t word_at = (size_t)r * W + w;
   const uint32_t old = a.bits[word_at];
   const int k = 32 * w + lane;
-  bool bit = full ? false : ((old >> lane) & 1u);
-  int kind = -1;  // a Counter, or -1 past the last node
-  if (k < a.n_dirs) {
-    const double* x = a.dirs + 3 * k;
-    const bool masked = a.mask && !get_bit(a.mask + (size_t)r * W, k);
-    if (!in_front(n, x)) {
-      kind = kHemisphere;
-    } else if (skip) {
-      kind = masked ? kMask : kClean;
-    } else if (masked) {
-      kind = kMask;
-      bit = false;
-    } else {
-      const V3 d{(float)x[0], (float)x[1], (float)x[2]};
-      const int ex = a.exclude ? a.exclude[r] : -1;
-      if (!full && !cone_may_reach(make_cone_filter(o, a.sphere.c, a.sphere.r), x)) {
-        kind = kClean;
-      } else {
-        // the moved triangles first (retrace_host's order): an open ray needs nothing else, a
-        // blocked one is done if one of them blocks it still
-        int h = 0;
-        if (!full) {
-          TraceCounters cnt;
-          h = blocked_by_moved(a.dirty, o, d, a.tmax, ex, cnt);
-        }
-        if (h < 0) {
-          kind = kClean;
-        } else if (!full && (h || bit)) {
-          kind = kMovedOnly;
-          bit = bit && !h;
-        } else {
-          kind = kTraced;
-          TraceCounters cnt;
-          bit = !occluded_grid(a.g, o, d, a.tmax, ex, cnt);
-        }
-      }
-    }
-  }
-  const uint32_t word = __ballot_sync(0xffffffffu, bit);
-  const uint32_t traced = __ballot_sync(0xffffffffu, kind == kTraced || kind == kMovedOnly);
-  const uint32_t moved_only = __ballot_sync(0xffffffffu, kind == kMovedOnly);
-  const uint32_t hemi = __ballot_sync(0xffffffffu, kind == kHemisphere);
-  const uint32_t masked = __ballot_sync(0xffffffffu, kind == kMask);
-  const uint32_t clean = __ballot_sync(0xffffffffu, kind == kClean);
+  RetraceRay ray{rc.full ? false : (bool)((old >> lane) & 1u), kRayPastEnd};
+  if (k < a.n_dirs)
+    ray = retrace_ray(a.g, a.dirty, a.sphere, rc, a.dirs + 3 * k, a.tmax,
+                      !a.mask || get_bit(a.mask + (size_t)r * W, k), (old >> lane) & 1u);
+  const uint32_t word = __ballot_sync(0xffffffffu, ray.bit);
+  const uint32_t traced = __ballot_sync(0xffffffffu, ray.kind == kRayTraced || ray.kind == kRayMovedOnly);
+  const uint32_t moved_only = __ballot_sync(0xffffffffu, ray.kind == kRayMovedOnly);
+  const uint32_t hemi = __ballot_sync(0xffffffffu, ray.kind == kRayHemisphere);
+  const uint32_t masked = __ballot_sync(0xffffffffu, ray.kind == kRayMask);
+  const uint32_t clean = __ballot_sync(0xffffffffu, ray.kind == kRayClean);
   if (lane == 0) {
-    atomicAdd(&a.counters[kTraced], (unsigned long long)__popc(traced));
-    atomicAdd(&a.counters[kHemisphere], (unsigned long long)__popc(hemi));
-    atomicAdd(&a.counters[kMask], (unsigned long long)__popc(masked));
-    atomicAdd(&a.counters[kClean], (unsigned long long)__popc(clean));
-    atomicAdd(&a.counters[kMovedOnly], (unsigned long long)__popc(moved_only));
+    atomicAdd(&a.counters[kRayTraced], (unsigned long long)__popc(traced));
+    atomicAdd(&a.counters[kRayHemisphere], (unsigned long long)__popc(hemi));
+    atomicAdd(&a.counters[kRayMask], (unsigned long long)__popc(masked));
+    atomicAdd(&a.counters[kRayClean], (unsigned long long)__popc(clean));
+    atomicAdd(&a.counters[kRayMovedOnly], (unsigned long long)__popc(moved_only));
     if (word != old) {
       a.bits[word_at] = word;
       const unsigned long long j = atomicAdd(&a.counters[kChanged], 1ull);
@@ -187,8 +150,8 @@ TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t
   if (moved && !all_moved) d_moved.upload(moved, R);
   d_bits.upload(bits, R * W);  // the old words: what a skipped ray keeps, and what "changed" means
   DeviceBuffer<uint64_t> d_changed((size_t)(r1 - r0) * W);
-  DeviceBuffer<unsigned long long> d_cnt(kCounters);
-  check(cudaMemset(d_cnt.p, 0, kCounters * sizeof(unsigned long long)), "memset");
+  DeviceBuffer<unsigned long long> d_cnt(kChanged + 1);
+  check(cudaMemset(d_cnt.p, 0, (kChanged + 1) * sizeof(unsigned long long)), "memset");
 
   RetraceArgs a;
   a.g = m.g;
@@ -219,13 +182,13 @@ TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t
     check(cudaGetLastError(), "retrace launch");
     check(cudaDeviceSynchronize(), "retrace");
   }
-  unsigned long long cnt[kCounters];
+  unsigned long long cnt[kChanged + 1];
   check(cudaMemcpy(cnt, d_cnt.p, sizeof(cnt), cudaMemcpyDeviceToHost), "counters");
-  st.rays_traced = cnt[kTraced];
-  st.rays_skipped_hemisphere = cnt[kHemisphere];
-  st.rays_skipped_mask = cnt[kMask];
-  st.rays_skipped_clean = cnt[kClean];
-  st.rays_moved_only = cnt[kMovedOnly];
+  st.rays_traced = cnt[kRayTraced];
+  st.rays_skipped_hemisphere = cnt[kRayHemisphere];
+  st.rays_skipped_mask = cnt[kRayMask];
+  st.rays_skipped_clean = cnt[kRayClean];
+  st.rays_moved_only = cnt[kRayMovedOnly];
   st.words_changed = cnt[kChanged];
   // only the changed words come back
   const int64_t nc = (int64_t)cnt[kChanged];
