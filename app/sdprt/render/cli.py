@@ -62,7 +62,6 @@ def run(args) -> int:
     s = RenderSession.headless(args.input, t=args.t, backend=args.backend, max_distance=args.max_distance,
                                env=args.env, plane=not args.no_plane, use_cache=not args.no_cache)
     s.bake()
-    t1 = time.perf_counter()
     r = s.renderer
     r.mode, r.exposure, r.debug_node = args.mode, args.exposure, args.node
     r.set_light_rotation(args.light_rotation, args.light_tilt)
