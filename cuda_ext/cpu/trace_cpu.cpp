@@ -461,24 +461,28 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
   const int64_t n_still = (int64_t)sc.size() - 1;
   if (n_still > 0) {
     tree();
-    const GridView g = grid.view();
     const HostGrid::Moved now = grid.moved_triangles(false, threads);
     const HostGrid::Moved before = grid.moved_triangles(true, threads);
     const float M_tri = max_(bvh->max_coord(), before.bvh->max_coord());
+    // the still receivers' new words (by position in `still`), written back once all is known
+    std::vector<uint32_t> words(still.size() * (size_t)W);
+    // the rays the moved triangles blocked before and not now, traced in full afterwards: per
+    // node, from all clusters together, as full beams (a cluster has one or two at a node)
+    std::vector<std::vector<std::pair<int32_t, int64_t>>> deferred(nt);  // (node, position in still)
 #pragma omp parallel num_threads(nt)
     {
       TraceStats& st = stats[omp_get_thread_num()];
-      std::vector<uint64_t>& mine = changed_by_thread[omp_get_thread_num()];
-      std::vector<uint32_t> cand(32 * (size_t)W), word(32 * (size_t)W);
+      auto& later = deferred[omp_get_thread_num()];
+      std::vector<uint32_t> cand(32 * (size_t)W);
       std::vector<uint32_t> per_node(32 * (size_t)W);
       V3 org[32];
       Beam b;
       int idx[32];
       BeamCounters bc;
-      TraceCounters cnt;
 #pragma omp for schedule(dynamic, 1) nowait
       for (int64_t c = 0; c < n_still; ++c) {
         const int n = (int)(sc[c + 1] - sc[c]);
+        uint32_t* word = words.data() + (size_t)sc[c] * W;
         float M = M_tri;
         for (int j = 0; j < n; ++j) {
           const int64_t r = still[sc[c] + j];
@@ -520,12 +524,8 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
           const uint32_t hit_before =
               ask ? beam_occluded(*before.bvh, before.tri, before.objects, before.count, b, ex, pad, bc, ask, &met_before)
                   : 0u;
-          // those few, scattered, go one by one through the grid
-          uint32_t blocked = 0;
-          for (uint32_t q = hit_before; q; q &= q - 1) {
-            const int i = __builtin_ctz(q);
-            if (occluded_grid_ray(g, b.ray[i], org[idx[i]], dirf[k], in.tmax, ex, nullptr, cnt)) blocked |= 1u << i;
-          }
+          // those few are traced in full later, open until then
+          for (uint32_t q = hit_before; q; q &= q - 1) later.emplace_back(k, sc[c] + idx[__builtin_ctz(q)]);
           const uint32_t met = met_now | met_before;
           st.rays_traced += popc(met);
           st.rays_moved_only += popc(met & ~hit_before);
@@ -533,15 +533,68 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
           for (int i = 0; i < b.n; ++i) {
             uint32_t& wd = word[(size_t)idx[i] * W + w];
             if ((hit >> i) & 1u) wd &= ~bit;
-            else if ((hit_before >> i) & 1u) wd = ((blocked >> i) & 1u) ? (wd & ~bit) : (wd | bit);
+            else if ((hit_before >> i) & 1u) wd |= bit;
           }
         }
-        for (int j = 0; j < n; ++j)
-          for (int w = 0; w < W; ++w) record(mine, st, still[sc[c] + j], w, word[(size_t)j * W + w]);
       }
-      st.tri_tests += bc.tri_tests + cnt.tri_tests;
-      st.cells_visited += cnt.cells_visited;
+      st.tri_tests += bc.tri_tests;
       st.beam_nodes += bc.nodes_visited;
+    }
+    // The deferred rays node by node, in the processing order (the clusters'), 32 of one exclude
+    // at a time, as beams through the hierarchy of all the triangles; a blocked one loses its bit.
+    // Nodes run in parallel, and nodes of one word share it: its bits are cleared atomically.
+    std::vector<int64_t> node_start(in.n_dirs + 1, 0);
+    for (const auto& v : deferred)
+      for (const auto& d : v) ++node_start[d.first + 1];
+    for (int k = 0; k < in.n_dirs; ++k) node_start[k + 1] += node_start[k];
+    std::vector<int64_t> by_node(node_start[in.n_dirs]);
+    {
+      std::vector<int64_t> at(node_start.begin(), node_start.end() - 1);
+      for (const auto& v : deferred)  // each thread's in cluster order, clusters in thread order
+        for (const auto& d : v) by_node[at[d.first]++] = d.second;
+    }
+#pragma omp parallel num_threads(nt)
+    {
+      TraceStats& st = stats[omp_get_thread_num()];
+      Beam b;
+      BeamCounters bc;
+      int64_t who[32];
+#pragma omp for schedule(dynamic, 1) nowait
+      for (int k = 0; k < in.n_dirs; ++k) {
+        std::sort(by_node.begin() + node_start[k], by_node.begin() + node_start[k + 1]);
+        const int w = k >> 5;
+        const uint32_t bit = bit_mask(k);
+        for (int64_t q = node_start[k]; q < node_start[k + 1];) {
+          const int ex = in.exclude ? in.exclude[still[by_node[q]]] : -1;
+          b.f = frames[k];
+          b.n = 0;
+          float M = bvh->max_coord();
+          for (; q < node_start[k + 1] && b.n < 32; ++q) {
+            const int64_t p = by_node[q], r = still[p];
+            if ((in.exclude ? in.exclude[r] : -1) != ex) break;
+            const V3 o = receiver_origin(in.pos + 3 * r, in.nrm + 3 * r, in.scale);
+            M = max_(M, max_(max_(absf(o.x), absf(o.y)), absf(o.z)));
+            sweep_project(frames[k], &o.x, b.X[b.n], b.Y[b.n], b.H[b.n]);
+            b.ray[b.n] = sweep_ray(frames[k], o);
+            who[b.n++] = p;
+          }
+          for (int i = b.n; i < 32; ++i) b.X[i] = b.Y[i] = b.H[i] = NAN;
+          const uint32_t occ = beam_occluded(*bvh, grid.triangles(), grid.objects(), grid.n_faces(), b, ex,
+                                             beam_pad(M), bc);
+          for (uint32_t m = occ; m; m &= m - 1)
+            __atomic_fetch_and(&words[(size_t)who[__builtin_ctz(m)] * W + w], ~bit, __ATOMIC_RELAXED);
+        }
+      }
+      st.tri_tests += bc.tri_tests;
+      st.beam_nodes += bc.nodes_visited;
+    }
+#pragma omp parallel num_threads(nt)
+    {
+      TraceStats& st = stats[omp_get_thread_num()];
+      std::vector<uint64_t>& mine = changed_by_thread[omp_get_thread_num()];
+#pragma omp for schedule(static)
+      for (int64_t p = 0; p < (int64_t)still.size(); ++p)
+        for (int w = 0; w < W; ++w) record(mine, st, still[p], w, words[(size_t)p * W + w]);
     }
   }
   TraceStats total;

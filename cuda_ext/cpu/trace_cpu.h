@@ -66,9 +66,10 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
 // The others only along rays toward the dirty cells, first against what the cells hold, the moved
 // triangles alone, by beams through their own hierarchy (grid.moved_triangles): a ray they block
 // now is blocked, an open ray they do not block stays open, and a blocked one stays blocked unless
-// they blocked it before (their old corners); only those are traced in full. (The device asks the
-// same of the moved triangles cell by cell through the dirty cells, include/sdprt/trace.h,
-// blocked_by_moved, and traces every blocked ray they do not block in full: the same bits.)
+// they blocked it before (their old corners); only those are traced in full, at the end, node by
+// node, gathered from all clusters into beams through the hierarchy of all the triangles. (The
+// device asks the same of the moved triangles cell by cell through the dirty cells,
+// include/sdprt/retrace.h, and traces every blocked ray they do not block in full: the same bits.)
 // Bits are updated in place; the flat indices of the words that changed are appended to `changed`
 // in increasing order.
 TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t* moved, int64_t r0,
