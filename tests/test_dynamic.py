@@ -649,6 +649,28 @@ def test_device_rule_counts_what_it_skips():
     assert s2["rays_traced"] == 0 and len(changed2) == 0 and np.array_equal(again, new)
 
 
+@pytest.mark.parametrize("bad, message", [
+    (dict(moved=np.zeros(3, np.uint8)), "moved: expected one flag per receiver"),
+    (dict(bits=np.zeros((2, 1), np.uint32)), "bits: expected shape"),
+    (dict(r1=99), "receiver range out of bounds"),
+    (dict(pos="nan"), "non-finite"),
+])
+def test_device_rule_refuses_bad_input_clearly(bad, message):
+    from sdprt import _core
+
+    x, _ = designs.load(5)
+    b = trimesh.creation.box()
+    v = b.vertices.astype(np.float32)
+    a = dict(pos=v, moved=None, bits=np.zeros((len(v), 1), np.uint32), r1=len(v))
+    a.update(bad)
+    if isinstance(a["pos"], str):
+        a["pos"] = np.full_like(v, np.nan)
+    g = _core.Grid(v, b.faces.astype(np.int32), None, 0.0, 1)
+    with pytest.raises(ValueError, match=message):
+        _core.retrace_rule(g, a["pos"], np.ascontiguousarray(b.vertex_normals, dtype=np.float64), x, a["bits"],
+                           a["moved"], 0, a["r1"], np.inf, 1.0)
+
+
 @pytest.mark.parametrize("motion", ["bulge", "rigid"])
 def test_benchmark_motions_step_to_the_full_bake(motion):
     # bench/incremental.py's two motions on a small closed mesh: one step equals a full bake; a
