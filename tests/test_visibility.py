@@ -10,6 +10,7 @@ import pytest
 import trimesh
 
 from conftest import closed_meshes_moved, random_rotation, soup
+from sdprt import designs
 from sdprt import mesh as M
 from sdprt import visibility as V
 
@@ -356,3 +357,65 @@ def test_cuda_backend_refused_clearly_without_device(tmp_path):
     p = run_cli("bake", str(path), "--backend", "cuda", "--out", str(tmp_path / "c.npz"))
     assert p.returncode == 1
     assert "cuda" in p.stderr and "cannot run" in p.stderr and "Traceback" not in p.stderr
+
+
+def _sat_cells(a, b, c, cell):
+    """The cells a triangle alone bins into, by the grid's own rule (grid.h: its box grown by
+    kCellPad, then tri_box_overlap on every cell of it), in float32 as the core computes it, cell by
+    cell over the whole box: the count an independent walk gives."""
+    f = np.float32
+    a, b, c = (np.asarray(p, f) for p in (a, b, c))
+    cell = f(cell)
+    origin = np.minimum(np.minimum(a, b), c)
+    inv = f(1.0) / cell
+    pad = cell * f(1.0 / 64.0)
+    lo = np.floor((np.minimum(np.minimum(a, b), c) - pad - origin) * inv).astype(int)
+    hi = np.floor((np.maximum(np.maximum(a, b), c) + pad - origin) * inv).astype(int)
+    if (lo == hi).all():
+        return 1
+    grids = np.meshgrid(*[np.arange(lo[i], hi[i] + 1) for i in range(3)], indexing="ij")
+    centre = np.stack([origin[i] + (g.ravel().astype(f) + f(0.5)) * cell for i, g in enumerate(grids)], axis=1)
+    h = cell * f(0.5 + 1.0 / 64.0)
+    v0, v1, v2 = a - centre, b - centre, c - centre
+    ok = np.ones(len(centre), bool)
+    for ax in range(3):
+        mn = np.minimum(np.minimum(v0[:, ax], v1[:, ax]), v2[:, ax])
+        mx = np.maximum(np.maximum(v0[:, ax], v1[:, ax]), v2[:, ax])
+        ok &= ~((mn > h) | (mx < -h))
+    v = (v0, v1, v2)
+    for E in (v1 - v0, v2 - v1, v0 - v2):
+        for i, j, k in ((1, 2, 0), (2, 0, 1), (0, 1, 2)):  # axes x, y, z cross E: (y, z), (z, x), (x, y)
+            p = [E[:, i] * w[:, j] - E[:, j] * w[:, i] for w in v]
+            r = h * (np.abs(E[:, i]) + np.abs(E[:, j]))
+            ok &= ~((np.minimum(np.minimum(p[0], p[1]), p[2]) > r) | (np.maximum(np.maximum(p[0], p[1]), p[2]) < -r))
+    e0, e1 = v1 - v0, v2 - v1
+    n = np.stack([e0[:, 1] * e1[:, 2] - e0[:, 2] * e1[:, 1], e0[:, 2] * e1[:, 0] - e0[:, 0] * e1[:, 2],
+                  e0[:, 0] * e1[:, 1] - e0[:, 1] * e1[:, 0]], axis=1)
+    d = -(n[:, 0] * v0[:, 0] + n[:, 1] * v0[:, 1] + n[:, 2] * v0[:, 2])
+    r = h * (np.abs(n[:, 0]) + np.abs(n[:, 1]) + np.abs(n[:, 2]))
+    ok &= ~((d > r) | (d < -r))
+    return int(ok.sum())
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_long_slanted_triangles_bin_into_every_cell_they_overlap(seed):
+    # a triangle tens of cells long along all three axes is binned row by row (grid.h,
+    # for_each_cell) instead of over its whole box: the same cells as the box walk, counted here
+    # independently; and the rays see it as brute force does
+    from sdprt import _core
+
+    rng = np.random.default_rng(seed)
+    for _ in range(5):
+        tri = rng.uniform(-1.0, 1.0, (3, 3)).astype(np.float32)
+        tri[1] += np.float32(6.0) * rng.choice([-1.0, 1.0], 3).astype(np.float32)  # one corner far off
+        cell = float(rng.uniform(0.1, 0.3))
+        g = _core.Grid(tri, np.array([[0, 1, 2]], np.int32), None, cell, 1)
+        assert g.entries == g.occupied_cells == _sat_cells(tri[0], tri[1], tri[2], g.cell_size) > 64
+    ball = trimesh.creation.icosphere(2, radius=1.2)
+    tri = rng.uniform(-1.0, 1.0, (3, 3)) + [[0, 0, 0], [7, 7, 7], [0, 3, -5]]
+    v = np.concatenate([tri, ball.vertices])
+    f = np.concatenate([[[0, 1, 2]], ball.faces + 3])
+    n = np.concatenate([np.tile(np.cross(tri[1] - tri[0], tri[2] - tri[0]), (3, 1)), ball.vertex_normals])
+    x, _ = designs.load(9)
+    a, b, _, _ = bake_both(v, f, n, x, cell_size=0.1)
+    assert np.array_equal(a, b) and 0 < np.unpackbits(a.view(np.uint8)).sum() < a.size * 32

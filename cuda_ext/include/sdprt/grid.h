@@ -104,8 +104,45 @@ SDPRT_HD bool tri_box_overlap(V3 c, float h, V3 a, V3 b, V3 cc) {
   return !(d > r || d < -r);  // d: the plane's value at the box centre
 }
 
+// The extent along x of the triangle (a, b, c) clipped to the slab y in [y0, y1], z in [z0, z1]
+// (Sutherland-Hodgman, four half-spaces: at most seven corners); false when none of it is inside.
+SDPRT_HD bool slab_extent_x(V3 a, V3 b, V3 c, float y0, float y1, float z0, float z1, float& xlo, float& xhi) {
+  float p[8][3] = {{a.x, a.y, a.z}, {b.x, b.y, b.z}, {c.x, c.y, c.z}};
+  int n = 3;
+  for (int k = 0; k < 4; ++k) {
+    const int ax = k < 2 ? 1 : 2;
+    const float s = (k & 1) ? -1.f : 1.f;
+    const float bound = k == 0 ? y0 : (k == 1 ? y1 : (k == 2 ? z0 : z1));
+    float q[8][3];
+    int m = 0;
+    for (int i = 0; i < n; ++i) {
+      const int j = i + 1 < n ? i + 1 : 0;
+      const float ci = s * (p[i][ax] - bound), cj = s * (p[j][ax] - bound);
+      if (ci >= 0.f) {
+        for (int d = 0; d < 3; ++d) q[m][d] = p[i][d];
+        ++m;
+      }
+      if ((ci >= 0.f) != (cj >= 0.f)) {
+        const float t = ci / (ci - cj);
+        for (int d = 0; d < 3; ++d) q[m][d] = p[i][d] + t * (p[j][d] - p[i][d]);
+        ++m;
+      }
+    }
+    n = m;
+    if (n == 0) return false;
+    for (int i = 0; i < n; ++i)
+      for (int d = 0; d < 3; ++d) p[i][d] = q[i][d];
+  }
+  xlo = xhi = p[0][0];
+  for (int i = 1; i < n; ++i) xlo = min_(xlo, p[i][0]), xhi = max_(xhi, p[i][0]);
+  return true;
+}
+
 // Calls f(x, y, z) for every cell of the range [lo, hi] that the triangle overlaps (grown
-// cells), and returns how many. Build, update and the device build all bin with this.
+// cells), and returns how many. Build, update and the device build all bin with this. A large
+// range is walked row by row (y, z), each row only where the triangle clipped to the row's slab
+// lies, a cell wider on each side: a long slanted triangle costs its area in cells, not its
+// box's volume. The cells, their order and the test that decides each are the same.
 template <class F>
 SDPRT_HD int for_each_cell(const GridView& g, V3 a, V3 b, V3 c, const int* lo, const int* hi, F&& f) {
   if (lo[0] == hi[0] && lo[1] == hi[1] && lo[2] == hi[2]) {
@@ -113,10 +150,20 @@ SDPRT_HD int for_each_cell(const GridView& g, V3 a, V3 b, V3 c, const int* lo, c
     return 1;
   }
   const float h = g.cell * (0.5f + kCellPad);
+  const bool by_rows = (int64_t)(hi[0] - lo[0] + 1) * (hi[1] - lo[1] + 1) * (hi[2] - lo[2] + 1) > 64;
+  const float slab = h + g.cell * 0.0625f;  // the grown cells and a margin far above rounding
   int n = 0;
   for (int z = lo[2]; z <= hi[2]; ++z)
-    for (int y = lo[1]; y <= hi[1]; ++y)
-      for (int x = lo[0]; x <= hi[0]; ++x) {
+    for (int y = lo[1]; y <= hi[1]; ++y) {
+      int x0 = lo[0], x1 = hi[0];
+      if (by_rows) {
+        const float cy = g.origin.y + ((float)y + 0.5f) * g.cell, cz = g.origin.z + ((float)z + 0.5f) * g.cell;
+        float xa, xb;
+        if (!slab_extent_x(a, b, c, cy - slab, cy + slab, cz - slab, cz + slab, xa, xb)) continue;
+        x0 = max_(lo[0], cell_coord(xa - slab, g.origin.x, g.inv_cell) - 1);
+        x1 = min_(hi[0], cell_coord(xb + slab, g.origin.x, g.inv_cell) + 1);
+      }
+      for (int x = x0; x <= x1; ++x) {
         const V3 centre{g.origin.x + ((float)x + 0.5f) * g.cell, g.origin.y + ((float)y + 0.5f) * g.cell,
                         g.origin.z + ((float)z + 0.5f) * g.cell};
         if (tri_box_overlap(centre, h, a, b, c)) {
@@ -124,6 +171,7 @@ SDPRT_HD int for_each_cell(const GridView& g, V3 a, V3 b, V3 c, const int* lo, c
           ++n;
         }
       }
+    }
   return n;
 }
 
