@@ -175,3 +175,39 @@ def test_front_words_are_the_hemisphere_rule_and_a_retrace_may_reuse_them():
     assert np.array_equal(a, b) and sa == sb and sa["rays_traced"] > 0
     with pytest.raises(ValueError, match="front: expected shape"):
         _core.retrace(g, v32, n, x, b, still, 0, len(v32), np.inf, 1.0, None, None, 1, None, fw[:, :1])
+
+
+def test_hierarchy_is_refitted_after_small_moves_and_rebuilt_after_large_ones(t21):
+    # the beams' hierarchy (beam_cpu.h) after grid updates: a small move refits the same tree (no
+    # new build), a move that scatters the triangles' grouping (one sphere's half flung far away)
+    # makes the refitted tree's cost grow past half and rebuilds it; the bits equal a fresh grid's
+    # either way, and the tree is built only when beams ask for it
+    x, _ = t21
+    a = trimesh.creation.icosphere(2, radius=0.5)
+    b = trimesh.creation.icosphere(2, radius=0.5)
+    b.apply_translation([1.2, 0.0, 0.0])
+    v = np.concatenate([a.vertices, b.vertices]).astype(np.float32)
+    f = np.concatenate([a.faces, b.faces + len(a.vertices)]).astype(np.int32)
+    n = np.concatenate([a.vertex_normals, b.vertex_normals])
+    g = _core.Grid(v, f, None, 0.0, 1)
+    assert g.bvh_builds == 0
+
+    def beams(g, v):
+        bits = np.zeros((len(v), V.words_per_vertex(len(x))), np.uint32)
+        _core.trace(g, v, n, x, bits, 0, len(v), np.inf, V.offset_scale(v), None, None, "beam", 1, None)
+        ref, _ = trace(v, f, n, x, "grid")
+        assert np.array_equal(bits, ref) and 0 < popcount(ref) < ref.size * 32
+
+    beams(g, v)
+    assert g.bvh_builds == 1
+    small = v.copy()
+    small[len(a.vertices):] += np.float32(0.05)
+    g.update(small, 1)
+    beams(g, small)
+    assert g.bvh_builds == 1  # refitted
+    far = small.copy()
+    half = np.flatnonzero(small[:, 1] > 0)
+    far[half] += np.float32(40.0)  # every upper half flung away: boxes across the gap
+    g.update(far, 1)
+    beams(g, far)
+    assert g.bvh_builds == 2  # the refit's cost grew: rebuilt

@@ -46,7 +46,9 @@ REBAKE_FRACTION = 0.5
 # SWEEP_BIN_NS per (node, occluding triangle) for its 2D grids plus SWEEP_RAY_NS per ray.
 # Thread-nanoseconds, measured on the 2-core development VM over the cross rays of the shipped
 # scenes and bench/incremental.py's (beams 21-280 a ray, most 60-250); only their ratios matter.
-BEAM_RAY_NS, SWEEP_BIN_NS, SWEEP_RAY_NS = 150.0, 22.0, 35.0
+# Beams through the surface-area-heuristic tree (seventh session) take 0.61-0.63 of the time they
+# took through the implicit one (a whole bunny by beams, its moved patch's rays): 150 -> 100.
+BEAM_RAY_NS, SWEEP_BIN_NS, SWEEP_RAY_NS = 100.0, 22.0, 35.0
 
 
 def _popcount(bits: np.ndarray) -> int:

@@ -12,9 +12,11 @@
 
 namespace sdprt {
 
-// An implicit tree (heap order, node 1 the root) over leaves of kLeaf consecutive triangles:
-// consecutive in Z-order is close in space, so no sorting is needed and a rebuild after triangles
-// move is one bottom-up pass.
+// A bounding volume hierarchy over F triangles: binned surface-area heuristic, node 0 the root,
+// the two children of an inner node side by side (left, left + 1) and created after it, a leaf
+// holding up to about kLeaf triangles, listed in prims(). After the triangles move, refit() keeps
+// the tree and recomputes its boxes (any tree is exact once its boxes hold their triangles; only
+// the work depends on it), building anew when the refitted tree's cost has grown by half.
 class HostBvh {
  public:
   static constexpr int kLeaf = 8;
@@ -23,17 +25,30 @@ class HostBvh {
 
   // tri: F x 9 corners; tri_object: the object of each triangle, or nullptr (one object)
   void build(const float* tri, int64_t n_faces, const int32_t* tri_object, int threads);
+  void refit(const float* tri, int64_t n_faces, const int32_t* tri_object, int threads);
 
-  int64_t n_leaves() const { return leaves_; }  // a power of two; leaf j is node leaves_ + j
+  int64_t n_nodes() const { return (int64_t)obj_.size(); }
   const float* box(int64_t node) const { return box_.data() + 8 * (size_t)node; }  // lo xyz, -, hi xyz, -
   int32_t object(int64_t node) const { return obj_[node]; }
+  bool is_leaf(int64_t node) const { return count_[node] > 0; }
+  int64_t left(int64_t node) const { return first_[node]; }  // of an inner node; the right is left + 1
+  int64_t first(int64_t node) const { return first_[node]; }  // of a leaf: its triangles in prims()
+  int64_t count(int64_t node) const { return count_[node]; }
+  const uint32_t* prims() const { return prims_.data(); }
   float max_coord() const { return max_coord_; }  // largest |coordinate| of any corner
+  int64_t n_faces() const { return (int64_t)prims_.size(); }
+  int64_t builds() const { return builds_; }  // full builds so far (refits that rebuilt included)
 
  private:
+  void boxes_bottom_up(const float* tri, const int32_t* tri_object);
+  double cost() const;  // sum of the inner nodes' surface areas and the leaves' areas times count
   std::vector<float> box_;
   std::vector<int32_t> obj_;
-  int64_t leaves_ = 0;
+  std::vector<int32_t> first_, count_;
+  std::vector<uint32_t> prims_;
   float max_coord_ = 0.f;
+  double built_cost_ = 0.0;
+  int64_t builds_ = 0;
 };
 
 // The rays of one beam: one node, up to 32 origins; ray i is bit i. Lanes past n hold NaN.

@@ -167,6 +167,8 @@ NB_MODULE(_core, m) {
         return std::vector<double>{c[0], c[1], c[2], r};
       })
       .def_prop_ro("seconds_build", [](const HostGrid& g) { return g.build_stats().seconds; })
+      .def_prop_ro("bvh_builds", [](const HostGrid& g) { return g.bvh_builds(); },
+                   "full builds of the triangles' hierarchy so far (a refit after an update is not one)")
       .def_prop_ro("box", [](const HostGrid& g) {
         int lo[3], hi[3];
         g.box(lo, hi);

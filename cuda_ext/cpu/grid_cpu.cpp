@@ -483,8 +483,8 @@ void HostGrid::rebuild_table(size_t min_cells) {
 }
 
 const HostBvh& HostGrid::bvh(int threads) const {
-  if (!bvh_ready_) {
-    bvh_.build(tri_.data(), n_faces_, objects(), threads);
+  if (!bvh_ready_) {  // after an update the same triangles moved: the same tree, new boxes
+    bvh_.refit(tri_.data(), n_faces_, objects(), threads);
     bvh_ready_ = true;
   }
   return bvh_;

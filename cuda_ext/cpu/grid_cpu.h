@@ -72,6 +72,7 @@ class HostGrid {
   // The bounding volume hierarchy of the triangles as they are now, for beams (beam_cpu.h): built
   // on first use after a build or an update that moved something. Ask outside parallel regions.
   const HostBvh& bvh(int threads) const;
+  int64_t bvh_builds() const { return bvh_.builds(); }
 
   // The triangles the last update moved, as they are now (old = false) or as they were before it:
   // their corners (9 floats each, in triangle order), objects (nullptr: one object) and hierarchy.
