@@ -1,6 +1,6 @@
 // Beams on the host (include/sdprt/beam.h has the idea): a bounding volume hierarchy over a grid's
-// triangles in their stored order (Z-order), and the rays of up to 32 receivers along one node
-// traced through it together: a beam shares one descent of the hierarchy among them where the grid
+// triangles (surface-area heuristic), and the rays of up to 32 receivers along one node traced
+// through it together: a beam shares one descent of the hierarchy among them where the grid
 // walks each ray cell by cell. Used (trace_cpu.cpp) for the receivers that moved in an incremental
 // trace, for the still ones against the moved triangles alone, and for the rays between objects.
 #pragma once
