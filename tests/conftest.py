@@ -94,6 +94,26 @@ def ball_over_slab(size=3.0, below=1.2):
             np.arange(len(v)) < len(ball.vertices))
 
 
+def ball_on_floor():
+    """A ball (icosphere, 2 subdivisions, radius 0.4) over a 4 x 0.1 x 4 box, two objects:
+    (float32 vertices, int32 faces, each face's object, each vertex's object, float64 normals
+    area-weighted per object, the floor's vertex count)."""
+    import trimesh
+
+    from sdprt.mesh import area_weighted_normals
+
+    floor = trimesh.creation.box((4, 0.1, 4))
+    ball = trimesh.creation.icosphere(2, radius=0.4)
+    ball.apply_translation([0, 0.6, 0])
+    v = np.concatenate([floor.vertices, ball.vertices]).astype(np.float32)
+    f = np.concatenate([floor.faces, ball.faces + len(floor.vertices)]).astype(np.int32)
+    face_obj = np.concatenate([np.zeros(len(floor.faces)), np.ones(len(ball.faces))]).astype(np.int32)
+    vert_obj = np.concatenate([np.zeros(len(floor.vertices)), np.ones(len(ball.vertices))]).astype(np.int32)
+    nrm = np.ascontiguousarray(np.concatenate([area_weighted_normals(floor.vertices, floor.faces),
+                                               area_weighted_normals(ball.vertices, ball.faces)]))
+    return v, f, face_obj, vert_obj, nrm, len(floor.vertices)
+
+
 def closed_meshes_moved(rng):
     """A sphere, a slab and a torus, overlapping, randomly rotated and moved far from the origin:
     (vertices, faces, area-weighted normals)."""

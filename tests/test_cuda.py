@@ -115,23 +115,16 @@ def test_cuda_retrace_equals_the_rule_run_on_the_host(seed):
     """One update of a two-object grid, traced by the device and by the same rule on the host
     (include/sdprt/retrace.h): the same words, the same changed indices and every counter equal,
     for receivers that moved, that stayed, and a full trace (moved=None)."""
+    from conftest import ball_on_floor
+
     from sdprt import _core, designs
-    from sdprt.mesh import area_weighted_normals
     from sdprt.visibility import offset_scale
 
     rng = np.random.default_rng(seed)
     x, _ = designs.load(9)
     W = (len(x) + 31) // 32
-    floor = trimesh.creation.box((4, 0.1, 4))
-    ball = trimesh.creation.icosphere(2, radius=0.4)
-    ball.apply_translation([0, 0.6, 0])
-    v = np.concatenate([floor.vertices, ball.vertices]).astype(np.float32)
-    f = np.concatenate([floor.faces, ball.faces + len(floor.vertices)]).astype(np.int32)
-    obj = np.concatenate([np.zeros(len(floor.faces)), np.ones(len(ball.faces))]).astype(np.int32)
+    v, f, obj, ex, nrm, n_floor = ball_on_floor()
     pos = np.ascontiguousarray(v)
-    nrm = np.ascontiguousarray(np.concatenate([area_weighted_normals(floor.vertices, floor.faces),
-                                               area_weighted_normals(ball.vertices, ball.faces)]))
-    ex = np.concatenate([np.zeros(len(floor.vertices)), np.ones(len(ball.vertices))]).astype(np.int32)
     scale = offset_scale(v)
     g = _core.Grid(v, f, obj, 0.0, 1)
     bits = np.zeros((len(pos), W), np.uint32)
@@ -140,11 +133,11 @@ def test_cuda_retrace_equals_the_rule_run_on_the_host(seed):
     s_rule, _ = _core.retrace_rule(g, pos, nrm, x, ref, None, 0, len(pos), np.inf, scale, ex)
     assert np.array_equal(bits, ref) and s_dev == s_rule
     v2 = v.copy()
-    v2[len(floor.vertices):] += rng.uniform(-0.3, 0.3, 3).astype(np.float32)
+    v2[n_floor:] += rng.uniform(-0.3, 0.3, 3).astype(np.float32)
     g.update(v2, 1)
     pos2 = np.ascontiguousarray(v2)
     moved = np.zeros(len(pos), np.uint8)
-    moved[len(floor.vertices):] = 1
+    moved[n_floor:] = 1
     a, b = bits.copy(), bits.copy()
     s_dev, ch_dev = _core.cuda_retrace(g, pos2, nrm, x, a, moved, 0, len(pos), np.inf, scale, ex)
     s_rule, ch_rule = _core.retrace_rule(g, pos2, nrm, x, b, moved, 0, len(pos), np.inf, scale, ex)

@@ -607,29 +607,24 @@ def test_device_rule_counts_what_it_skips():
     # behind them are skipped whole (clean); rays settled by the moved triangles alone are counted as
     # traced too; the result equals a full trace of the new state; a second call with nothing dirty
     # changes nothing and traces nothing
+    from conftest import ball_on_floor
+
     from sdprt import _core
     from sdprt.visibility import offset_scale
 
     x, _ = designs.load(9)
     W = (len(x) + 31) // 32
-    floor = trimesh.creation.box((4, 0.1, 4))
-    ball = trimesh.creation.icosphere(2, radius=0.4)
-    ball.apply_translation([0, 0.6, 0])
-    v = np.concatenate([floor.vertices, ball.vertices]).astype(np.float32)
-    f = np.concatenate([floor.faces, ball.faces + len(floor.vertices)]).astype(np.int32)
-    obj = np.concatenate([np.zeros(len(floor.faces)), np.ones(len(ball.faces))]).astype(np.int32)
+    v, f, obj, _, normals, n_floor = ball_on_floor()
     g = _core.Grid(v, f, obj, 0.0, 1)
-    from sdprt.mesh import area_weighted_normals
-
-    pos = np.ascontiguousarray(v[: len(floor.vertices)])
-    nrm = np.ascontiguousarray(area_weighted_normals(floor.vertices, floor.faces))
+    pos = np.ascontiguousarray(v[:n_floor])
+    nrm = np.ascontiguousarray(normals[:n_floor])
     ex = np.zeros(len(pos), np.int32)
     scale = offset_scale(v)
     bits = np.zeros((len(pos), W), np.uint32)
     s0, _ = _core.retrace_rule(g, pos, nrm, x, bits, None, 0, len(pos), np.inf, scale, ex)
     assert s0["rays_traced"] == int(np.count_nonzero(nrm @ x.T > 0)) and s0["rays_skipped_clean"] == 0
     v2 = v.copy()
-    v2[len(floor.vertices):] += [0.3, 0.0, 0.0]
+    v2[n_floor:] += [0.3, 0.0, 0.0]
     g.update(v2, 1)
     new = bits.copy()
     s1, changed = _core.retrace_rule(g, pos, nrm, x, new, np.zeros(len(pos), np.uint8), 0, len(pos), np.inf, scale, ex)

@@ -228,9 +228,8 @@ bool far_side_may_hit(const Beam& b, const FrameRange& r, uint32_t m) {
 
 }  // namespace
 
-uint32_t beam_occluded(const HostBvh& bvh, const float* tri, const int32_t* tri_object, int64_t n_faces,
-                       const Beam& beam, int exclude, float pad, BeamCounters& cnt, uint32_t rays,
-                       uint32_t* tested) {
+uint32_t beam_occluded(const HostBvh& bvh, const float* tri, const int32_t* tri_object, const Beam& beam,
+                       int exclude, float pad, BeamCounters& cnt, uint32_t rays, uint32_t* tested) {
   uint32_t met = 0;
   if (tested) *tested = 0;
   if (beam.n <= 0 || bvh.n_nodes() == 0) return 0;
@@ -248,7 +247,7 @@ uint32_t beam_occluded(const HostBvh& bvh, const float* tri, const int32_t* tri_
     const Item it = stack[--sp];
     const int64_t node = it.node;
     const int32_t ob = bvh.object(node);
-    if (ob == HostBvh::kEmpty || (exclude >= 0 && ob == exclude)) continue;
+    if (exclude >= 0 && ob == exclude) continue;  // the excluded object's alone
     ++cnt.nodes_visited;
     const float* b = bvh.box(node);
     const FrameRange br = frame_range_of_box(f, b, b + 4);

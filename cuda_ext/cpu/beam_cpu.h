@@ -20,8 +20,7 @@ namespace sdprt {
 class HostBvh {
  public:
   static constexpr int kLeaf = 8;
-  static constexpr int kEmpty = -3;  // object code of a node with no triangles
-  static constexpr int kMixed = -2;  // of a node whose triangles belong to several objects
+  static constexpr int kMixed = -2;  // object code of a node whose triangles belong to several objects
 
   // tri: F x 9 corners; tri_object: the object of each triangle, or nullptr (one object)
   void build(const float* tri, int64_t n_faces, const int32_t* tri_object, int threads);
@@ -59,6 +58,18 @@ struct Beam {
   alignas(16) float Y[32];
   alignas(16) float H[32];
   RayPre ray[32];
+
+  void begin(const SweepFrame& frame) {
+    f = frame;
+    n = 0;
+  }
+  void add(V3 origin) {  // the next ray: from `origin` along the frame's node
+    sweep_project(f, &origin.x, X[n], Y[n], H[n]);
+    ray[n++] = sweep_ray(f, origin);
+  }
+  void close() {  // lanes past the rays hold NaN
+    for (int i = n; i < 32; ++i) X[i] = Y[i] = H[i] = NAN;
+  }
 };
 
 struct BeamCounters {
@@ -71,8 +82,7 @@ struct BeamCounters {
 // coordinate magnitude of the triangles and the origins. Only the rays of `rays` are traced;
 // tested (when given) gets those that met some triangle's test: the others cannot be hit by any
 // of these triangles.
-uint32_t beam_occluded(const HostBvh& bvh, const float* tri, const int32_t* tri_object, int64_t n_faces,
-                       const Beam& beam, int exclude, float pad, BeamCounters& cnt, uint32_t rays = ~0u,
-                       uint32_t* tested = nullptr);
+uint32_t beam_occluded(const HostBvh& bvh, const float* tri, const int32_t* tri_object, const Beam& beam,
+                       int exclude, float pad, BeamCounters& cnt, uint32_t rays = ~0u, uint32_t* tested = nullptr);
 
 }  // namespace sdprt

@@ -35,7 +35,7 @@ TraceStats retrace_rule_host(const HostGrid& grid, const Receivers& in, const ui
           RetraceRay ray{rc.full ? false : (bool)((old >> lane) & 1u), kRayPastEnd};
           if (k < in.n_dirs)
             ray = retrace_ray(g, dirty, sphere, rc, in.dirs + 3 * k, in.tmax,
-                              !in.mask || get_bit(in.mask + at - w, k), (old >> lane) & 1u);
+                              !in.mask || get_bit(in.mask + (size_t)r * W, k), (old >> lane) & 1u);
           word |= (uint32_t)ray.bit << lane;
           switch (ray.kind) {
             case kRayMovedOnly: ++st.rays_moved_only; [[fallthrough]];

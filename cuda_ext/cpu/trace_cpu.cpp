@@ -224,15 +224,12 @@ void receivers_by_node(const uint32_t* words, int n, int W, uint32_t* per_node) 
 // The rays along frame f of the cluster's receivers in `who` (origins org) as one beam; idx[i] is
 // ray i's receiver. Lanes past the rays are NaN (beam_cpu.h).
 void fill_beam(Beam& b, const SweepFrame& f, const V3* org, uint32_t who, int* idx) {
-  b.f = f;
-  b.n = 0;
+  b.begin(f);
   for (uint32_t q = who; q; q &= q - 1) {
-    const int j = __builtin_ctz(q);
-    sweep_project(f, &org[j].x, b.X[b.n], b.Y[b.n], b.H[b.n]);
-    b.ray[b.n] = sweep_ray(f, org[j]);
-    idx[b.n++] = j;
+    idx[b.n] = __builtin_ctz(q);
+    b.add(org[idx[b.n]]);
   }
-  for (int i = b.n; i < 32; ++i) b.X[i] = b.Y[i] = b.H[i] = NAN;
+  b.close();
 }
 
 // The rays `todo` (n x W words) of the receivers at origins org[0..n), n <= 32, one exclude:
@@ -252,7 +249,7 @@ void trace_cluster(const HostGrid& grid, const HostBvh& bvh, const std::vector<S
   for (int k = 0; k < (int)frames.size(); ++k) {
     if (!per_node[k]) continue;
     fill_beam(b, frames[k], org, per_node[k], idx);
-    const uint32_t occ = beam_occluded(bvh, grid.triangles(), grid.objects(), grid.n_faces(), b, exclude, pad, bc);
+    const uint32_t occ = beam_occluded(bvh, grid.triangles(), grid.objects(), b, exclude, pad, bc);
     for (int i = 0; i < b.n; ++i)
       if (!((occ >> i) & 1u)) open[(size_t)idx[i] * W + (k >> 5)] |= bit_mask(k);
   }
@@ -519,10 +516,10 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
           // it before (else a triangle that stayed did, and still does): only then is it traced in
           // full. The same floats under the same test as every trace.
           uint32_t met_now = 0, met_before = 0;
-          const uint32_t hit = beam_occluded(*now.bvh, now.tri, now.objects, now.count, b, ex, pad, bc, all, &met_now);
+          const uint32_t hit = beam_occluded(*now.bvh, now.tri, now.objects, b, ex, pad, bc, all, &met_now);
           const uint32_t ask = all & ~hit & ~was_open;
           const uint32_t hit_before =
-              ask ? beam_occluded(*before.bvh, before.tri, before.objects, before.count, b, ex, pad, bc, ask, &met_before)
+              ask ? beam_occluded(*before.bvh, before.tri, before.objects, b, ex, pad, bc, ask, &met_before)
                   : 0u;
           // those few are traced in full later, open until then
           for (uint32_t q = hit_before; q; q &= q - 1) later.emplace_back(k, sc[c] + idx[__builtin_ctz(q)]);
@@ -550,7 +547,7 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
     std::vector<int64_t> by_node(node_start[in.n_dirs]);
     {
       std::vector<int64_t> at(node_start.begin(), node_start.end() - 1);
-      for (const auto& v : deferred)  // each thread's in cluster order, clusters in thread order
+      for (const auto& v : deferred)  // sorted below, node by node, into the processing order
         for (const auto& d : v) by_node[at[d.first]++] = d.second;
     }
 #pragma omp parallel num_threads(nt)
@@ -566,21 +563,18 @@ TraceStats retrace_host(const HostGrid& grid, const Receivers& in, const uint8_t
         const uint32_t bit = bit_mask(k);
         for (int64_t q = node_start[k]; q < node_start[k + 1];) {
           const int ex = in.exclude ? in.exclude[still[by_node[q]]] : -1;
-          b.f = frames[k];
-          b.n = 0;
+          b.begin(frames[k]);
           float M = bvh->max_coord();
           for (; q < node_start[k + 1] && b.n < 32; ++q) {
             const int64_t p = by_node[q], r = still[p];
             if ((in.exclude ? in.exclude[r] : -1) != ex) break;
             const V3 o = receiver_origin(in.pos + 3 * r, in.nrm + 3 * r, in.scale);
             M = max_(M, max_(max_(absf(o.x), absf(o.y)), absf(o.z)));
-            sweep_project(frames[k], &o.x, b.X[b.n], b.Y[b.n], b.H[b.n]);
-            b.ray[b.n] = sweep_ray(frames[k], o);
-            who[b.n++] = p;
+            who[b.n] = p;
+            b.add(o);
           }
-          for (int i = b.n; i < 32; ++i) b.X[i] = b.Y[i] = b.H[i] = NAN;
-          const uint32_t occ = beam_occluded(*bvh, grid.triangles(), grid.objects(), grid.n_faces(), b, ex,
-                                             beam_pad(M), bc);
+          b.close();
+          const uint32_t occ = beam_occluded(*bvh, grid.triangles(), grid.objects(), b, ex, beam_pad(M), bc);
           for (uint32_t m = occ; m; m &= m - 1)
             __atomic_fetch_and(&words[(size_t)who[__builtin_ctz(m)] * W + w], ~bit, __ATOMIC_RELAXED);
         }
