@@ -180,29 +180,3 @@ def test_sweep_with_a_mask_equals_the_grid_with_exclude_and_mask(threads):
         assert ss[k] == sg[k] > 0, k
     with pytest.raises(ValueError, match="mask: expected shape"):
         _core.Sweep(v, f, v, n, x, np.inf, scale, 0.0, None, 1, mask=mask[:, :1])
-
-
-def test_a_nodes_grid_holds_only_what_its_rays_can_read(t21):
-    # A cell's list is read from the far side down to the depth of the ray in it, so a triangle
-    # wholly behind every ray of a cell is not binned there: one receiver at the centre of a closed
-    # sphere leaves each node's grid a few triangles of the far wall, not the ~3 F entries of the
-    # whole sphere, and every bit is still 0 (the counter `entries` counts what was binned).
-    from sdprt import _core
-
-    s = trimesh.creation.icosphere(subdivisions=4)
-    v, f = np.ascontiguousarray(s.vertices, np.float32), np.ascontiguousarray(s.faces, np.int32)
-    x = t21[0]
-    pos = np.zeros((1, 3), np.float32)
-    nrm = np.array([[0.0, 0.0, 1.0]])
-    sw = _core.Sweep(v, f, pos, nrm, x, np.inf, V.offset_scale(v), 0.0, None, 1)
-    st = sw.run(0, len(x), 1)
-    out = np.zeros((1, (len(x) + 31) // 32), np.uint32)
-    sw.bits(out, 1)
-    assert st["rays_traced"] == int((x[:, 2] > 0).sum()) > 100
-    assert not out.any()
-    assert 0 < sw.entries <= 12 * st["rays_traced"], sw.entries
-    # all the sphere's vertices as receivers too: now the far wall of every cell is read
-    allv = _core.Sweep(v, f, np.vstack([pos, v]), np.vstack([nrm, np.asarray(s.vertex_normals)]), x, np.inf,
-                       V.offset_scale(v), 0.0, None, 1)
-    allv.run(0, len(x), 1)
-    assert allv.entries > 100 * sw.entries

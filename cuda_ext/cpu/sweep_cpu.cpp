@@ -163,8 +163,6 @@ struct SweepScratch {
   std::vector<int64_t> front;  // receivers in front of the node
   std::vector<Query> queries, sorted;  // their rays, and the same in the order of their cells
   std::vector<uint32_t> qstart;
-  std::vector<float> hlow;      // per cell: the lowest depth key of its rays (+inf: none)
-  std::vector<uint32_t> live;   // the triangles some ray may read
   std::vector<Entry> rec;      // per triangle, far side first: its entry
   std::vector<int32_t> rect;   // and its cells, x0, y0, x1, y1
   std::vector<float> hmin;     // per triangle (only with max_distance)
@@ -305,6 +303,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
 #pragma omp for schedule(dynamic, 1) nowait
     for (int k = k0; k < k1; ++k) try {
       if (!ready) continue;
+      const double tb = omp_get_wtime();
       const double* dk = dirs_.data() + 3 * k;
       const SweepFrame f = make_sweep_frame(V3{(float)dk[0], (float)dk[1], (float)dk[2]}, tmax_);
       uint32_t* row = rows_.data() + (size_t)k * row_words_;
@@ -338,6 +337,85 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         }
       }
       const int64_t ncell = any ? nx * ny : 0;
+      // each cell's count then end, and past them three spare counters (start[spare + j]) for the
+      // cells a triangle of the 2 x 2 fast path does not cover
+      s.start.assign(ncell + 1 + 3, 0u);
+      const size_t spare = (size_t)ncell + 1;
+      if (any) {
+        // a triangle's box is a min and max of its corners in cell units, less or more the padding
+        // (the rounding here is ~2^-11 cell at 4096 cells, the padding 1/64 cell)
+        const float padc = pad * inv;
+        // The scatter takes the triangles far side first: every node of one (kz, sign) class has
+        // the same depth keys, so one order per class, sorted once, leaves each cell's list sorted.
+        const int c = depth_class(f);
+        const float* C = depth_corners_.data() + 9 * (size_t)c * nf;
+        const float* corner[9];
+        for (int j = 0; j < 9; ++j) corner[j] = C + (size_t)j * nf;
+        // pass 1, far side first: each triangle's entry and cells, kept for the scatter, and the
+        // counts of its cells
+        boxes(BoxJob{corner, depth_ids_.data() + (size_t)c * nf, nf, f.ray.sx, f.ray.sy, f.sign, x0, y0, inv, padc,
+                     (int32_t)nx, (int32_t)ny, s.rec.data(), s.rect.data(), bounded ? s.hmin.data() : nullptr});
+        uint32_t* cnt = s.start.data() + 1;  // cell c's count in start[c + 1]
+        for (int64_t i = 0; i < nf; ++i) {
+          const int32_t* rc = s.rect.data() + 4 * i;
+          if (rc[2] - rc[0] <= 1 && rc[3] - rc[1] <= 1) {
+            // most triangles cover at most 2 x 2 cells: counted without branching on how many; a
+            // cell it does not cover is a spare counter of its own, so that no counter waits on
+            // the one just before it (a cell counted twice in a row would)
+            const uint32_t ox = rc[2] > rc[0], oy = rc[3] > rc[1];
+            const size_t c00 = (size_t)rc[1] * nx + rc[0];
+            const size_t c10 = ox ? c00 + 1 : spare - 1, c01 = oy ? c00 + nx : spare;
+            const size_t c11 = (ox & oy) ? c00 + nx + 1 : spare + 1;
+            cnt[c00] += 1;
+            cnt[c10] += 1;
+            cnt[c01] += 1;
+            cnt[c11] += 1;
+          } else {
+            for (int32_t y = rc[1]; y <= rc[3]; ++y)
+              for (int32_t x = rc[0]; x <= rc[2]; ++x) ++cnt[(size_t)y * nx + x];
+          }
+        }
+        uint64_t total_entries = 0;
+        for (int64_t i = 0; i < ncell; ++i) total_entries += s.start[i + 1];
+        if (total_entries >= UINT32_MAX - 8) {  // the lists are indexed in 32 bits
+          too_many = true;
+          continue;
+        }
+        for (int64_t i = 0; i < ncell; ++i) s.start[i + 1] += s.start[i];
+        const size_t n_entries = s.start[ncell];
+        for (int j = 0; j < 3; ++j) s.start[spare + j] = (uint32_t)n_entries;  // now heads at the spare slot
+        if (s.entries.size() < n_entries + 1) s.entries.resize(n_entries + 1);  // + a slot for writes not kept
+        my_entries += (int64_t)n_entries;
+        // `start` is left holding each cell's end, and the cell before's end is its start
+        uint32_t* head = s.start.data();
+        Entry* out = s.entries.data();
+        for (int64_t i = 0; i < nf; ++i) {
+          const int32_t* rc = s.rect.data() + 4 * i;
+          const Entry e = s.rec[i];
+          if (rc[2] - rc[0] <= 1 && rc[3] - rc[1] <= 1) {
+            // the same 2 x 2 cells; a cell the triangle does not cover gets the write in the
+            // spare slot past the end, and its head does not move
+            const uint32_t ox = rc[2] > rc[0], oy = rc[3] > rc[1];
+            const size_t c00 = (size_t)rc[1] * nx + rc[0];
+            // a cell it does not cover is a spare head, each its own, that always points at the
+            // spare slot: no head waits on another, and no branch on a coin toss the predictor loses
+            const size_t c10 = ox ? c00 + 1 : spare, c01 = oy ? c00 + nx : spare + 1;
+            const size_t c11 = (ox & oy) ? c00 + nx + 1 : spare + 2;
+            out[head[c00]++] = e;
+            out[head[c10]] = e;
+            head[c10] += ox;
+            out[head[c01]] = e;
+            head[c01] += oy;
+            out[head[c11]] = e;
+            head[c11] += ox & oy;
+          } else {
+            for (int32_t y = rc[1]; y <= rc[3]; ++y)
+              for (int32_t x = rc[0]; x <= rc[2]; ++x) out[head[(size_t)y * nx + x]++] = e;
+          }
+        }
+      }
+      my_bin += omp_get_wtime() - tb;
+
       // the receivers this node is in front of (and the mask lets through), listed without
       // branching on each
       int64_t n_front = 0;
@@ -369,7 +447,6 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       // one after another, as the memory streams them, and neighbouring rays share triangles.
       // A ray outside the grid meets nothing.
       s.qstart.assign(ncell + 1, 0u);
-      s.hlow.assign(ncell + 4, INFINITY);  // + the spare counters' cells, which no ray reads
       for (int64_t q = 0; q < n_front; ++q) {
         const int64_t i = s.front[q];
         const float* op = origins_.data() + 3 * i;
@@ -384,118 +461,12 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
           qr.qx = (uint16_t)(fx * kSub);
           qr.qy = (uint16_t)(fy * kSub);
           ++s.qstart[qr.cell + 1];
-          s.hlow[qr.cell] = min_(s.hlow[qr.cell], H);
         } else {
           qr.cell = UINT32_MAX;
           const int64_t r = order_[i];
           row[r >> 5] |= 1u << (r & 31);
         }
       }
-      // each cell's count then end, and past them four spare counters (start[spare + j]) for the
-      // cells a triangle of the 2 x 2 fast path does not cover or no ray reads it in
-      const double tb = omp_get_wtime();
-      s.start.assign(ncell + 1 + 4, 0u);
-      const size_t spare = (size_t)ncell + 1;
-      if (any) {
-        // a triangle's box is a min and max of its corners in cell units, less or more the padding
-        // (the rounding here is ~2^-11 cell at 4096 cells, the padding 1/64 cell)
-        const float padc = pad * inv;
-        // The scatter takes the triangles far side first: every node of one (kz, sign) class has
-        // the same depth keys, so one order per class, sorted once, leaves each cell's list sorted.
-        const int c = depth_class(f);
-        const float* C = depth_corners_.data() + 9 * (size_t)c * nf;
-        const float* corner[9];
-        for (int j = 0; j < 9; ++j) corner[j] = C + (size_t)j * nf;
-        // pass 1, far side first: each triangle's entry and cells, kept for the scatter, and the
-        // counts of its cells
-        boxes(BoxJob{corner, depth_ids_.data() + (size_t)c * nf, nf, f.ray.sx, f.ray.sy, f.sign, x0, y0, inv, padc,
-                     (int32_t)nx, (int32_t)ny, s.rec.data(), s.rect.data(), bounded ? s.hmin.data() : nullptr});
-        uint32_t* cnt = s.start.data() + 1;  // cell c's count in start[c + 1]
-        const float* hl = s.hlow.data();
-        if (s.live.size() < (size_t)nf) s.live.resize(nf);
-        uint32_t* live = s.live.data();
-        int64_t n_live = 0;
-        for (int64_t i = 0; i < nf; ++i) {
-          const int32_t* rc = s.rect.data() + 4 * i;
-          const float hm = s.rec[i].hmax;
-          live[n_live] = (uint32_t)i;
-          if (rc[2] - rc[0] <= 1 && rc[3] - rc[1] <= 1) {
-            // most triangles cover at most 2 x 2 cells: counted without branching on how many; a
-            // cell it does not cover is a spare counter of its own, so that no counter waits on
-            // the one just before it (a cell counted twice in a row would)
-            const uint32_t ox = rc[2] > rc[0], oy = rc[3] > rc[1];
-            const size_t c00 = (size_t)rc[1] * nx + rc[0];
-            const size_t c10 = ox ? c00 + 1 : spare - 1, c01 = oy ? c00 + nx : spare;
-            const size_t c11 = (ox & oy) ? c00 + nx + 1 : spare + 1;
-            const uint32_t k00 = hm > hl[c00], k10 = hm > hl[c10], k01 = hm > hl[c01], k11 = hm > hl[c11];
-            cnt[c00] += k00;
-            cnt[c10] += k10;
-            cnt[c01] += k01;
-            cnt[c11] += k11;
-            n_live += k00 | k10 | k01 | k11;
-          } else {
-            uint32_t any_kept = 0;
-            for (int32_t y = rc[1]; y <= rc[3]; ++y)
-              for (int32_t x = rc[0]; x <= rc[2]; ++x) {
-                const size_t cc = (size_t)y * nx + x;
-                const uint32_t kc = hm > hl[cc];
-                cnt[cc] += kc;
-                any_kept |= kc;
-              }
-            n_live += any_kept;
-          }
-        }
-        uint64_t total_entries = 0;
-        for (int64_t i = 0; i < ncell; ++i) total_entries += s.start[i + 1];
-        if (total_entries >= UINT32_MAX - 8) {  // the lists are indexed in 32 bits
-          too_many = true;
-          continue;
-        }
-        for (int64_t i = 0; i < ncell; ++i) s.start[i + 1] += s.start[i];
-        const size_t n_entries = s.start[ncell];
-        for (int j = 0; j < 4; ++j) s.start[spare + j] = (uint32_t)n_entries;  // now heads at the spare slot
-        if (s.entries.size() < n_entries + 1) s.entries.resize(n_entries + 1);  // + a slot for writes not kept
-        my_entries += (int64_t)n_entries;
-        // `start` is left holding each cell's end, and the cell before's end is its start
-        uint32_t* head = s.start.data();
-        Entry* out = s.entries.data();
-        for (int64_t j = 0; j < n_live; ++j) {
-          const uint32_t i = live[j];
-          const int32_t* rc = s.rect.data() + 4 * (size_t)i;
-          const Entry e = s.rec[i];
-          const float hm = e.hmax;
-          if (rc[2] - rc[0] <= 1 && rc[3] - rc[1] <= 1) {
-            // the same 2 x 2 cells; a cell the triangle does not cover gets the write in the
-            // spare slot past the end, and its head does not move
-            const uint32_t ox = rc[2] > rc[0], oy = rc[3] > rc[1];
-            const size_t c00 = (size_t)rc[1] * nx + rc[0];
-            // a cell it does not cover is a spare head, each its own, that always points at the
-            // spare slot: no head waits on another, and no branch on a coin toss the predictor loses
-            const size_t c10 = ox ? c00 + 1 : spare, c01 = oy ? c00 + nx : spare + 1;
-            const size_t c11 = (ox & oy) ? c00 + nx + 1 : spare + 2;
-            const uint32_t k00 = hm > hl[c00], k10 = hm > hl[c10], k01 = hm > hl[c01], k11 = hm > hl[c11];
-            // a cell no ray reads it in writes through a spare head too
-            const size_t h00 = k00 ? c00 : spare + 3, h10 = k10 ? c10 : spare;
-            const size_t h01 = k01 ? c01 : spare + 1, h11 = k11 ? c11 : spare + 2;
-            out[head[h00]] = e;
-            head[h00] += k00;
-            out[head[h10]] = e;
-            head[h10] += k10;
-            out[head[h01]] = e;
-            head[h01] += k01;
-            out[head[h11]] = e;
-            head[h11] += k11;
-          } else {
-            for (int32_t y = rc[1]; y <= rc[3]; ++y)
-              for (int32_t x = rc[0]; x <= rc[2]; ++x) {
-                const size_t cc = (size_t)y * nx + x;
-                if (hm > hl[cc]) out[head[cc]++] = e;
-              }
-          }
-        }
-      }
-      my_bin += omp_get_wtime() - tb;
-
       for (int64_t c = 0; c < ncell; ++c) s.qstart[c + 1] += s.qstart[c];
       const int64_t n_in = s.qstart[ncell];
       for (int64_t q = 0; q < n_front; ++q) {
