@@ -21,6 +21,7 @@ set(SDPRT_CPU_SOURCES
   cuda_ext/cpu/bindings.cpp
   cuda_ext/cpu/grid_cpu.cpp
   cuda_ext/cpu/normals_cpu.cpp
+  cuda_ext/cpu/order_cpu.cpp
   cuda_ext/cpu/retrace_rule_cpu.cpp
   cuda_ext/cpu/sweep_cpu.cpp
   cuda_ext/cpu/trace_cpu.cpp

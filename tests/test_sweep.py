@@ -180,3 +180,55 @@ def test_sweep_with_a_mask_equals_the_grid_with_exclude_and_mask(threads):
         assert ss[k] == sg[k] > 0, k
     with pytest.raises(ValueError, match="mask: expected shape"):
         _core.Sweep(v, f, v, n, x, np.inf, scale, 0.0, None, 1, mask=mask[:, :1])
+
+
+def _sphere_sweep(t=21, subdivisions=4):
+    from sdprt import _core, designs
+
+    s = trimesh.creation.icosphere(subdivisions=subdivisions)
+    v = np.ascontiguousarray(s.vertices, np.float32)
+    f = np.ascontiguousarray(s.faces, np.int32)
+    n = np.ascontiguousarray(s.vertex_normals, np.float64)
+    x, _ = designs.load(t)
+    return lambda: _core.Sweep(v, f, v, n, x, np.inf, V.offset_scale(v), 0.0, None, 2), x, len(v)
+
+
+def test_one_polled_call_gives_the_chunked_calls_bits_and_a_rising_count():
+    # trace_sweep runs all nodes in one call on a worker thread and polls nodes_done for its bar
+    from sdprt.progress import run_polled
+
+    make, x, nv = _sphere_sweep()
+    a = make()
+    seen = []
+    st = run_polled(lambda: a.run(0, len(x), 2), lambda: a.nodes_done, seen.append, a.cancel, interval=0.001)
+    b = make()
+    chunked = [b.run(k, min(k + 50, len(x)), 1) for k in range(0, len(x), 50)]
+    assert seen == sorted(seen) and seen[-1] == len(x) == a.nodes_done
+    for k in ("rays_traced", "rays_skipped_hemisphere", "triangle_tests"):
+        assert st[k] == sum(c[k] for c in chunked) > 0, k
+    ba, bb = (np.zeros((nv, (len(x) + 31) // 32), np.uint32) for _ in range(2))
+    a.bits(ba, 1)
+    b.bits(bb, 1)
+    assert np.array_equal(ba, bb)
+
+
+def test_a_cancelled_sweep_stops_and_says_so():
+    from sdprt.progress import run_polled
+
+    make, x, _ = _sphere_sweep(t=45)
+    sw = make()
+    sw.cancel()
+    with pytest.raises(RuntimeError, match="cancelled"):
+        sw.run(0, len(x), 1)
+    assert sw.entries == 0  # no node was binned
+    # Ctrl-C while polling: the worker is told to stop, waited for, and the interrupt goes on
+    full = make()
+    full.run(0, len(x), 2)
+    sw = make()
+
+    def interrupt(done):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_polled(lambda: sw.run(0, len(x), 2), lambda: sw.nodes_done, interrupt, sw.cancel, interval=0.001)
+    assert sw.entries < full.entries / 2

@@ -101,6 +101,33 @@ def numpy_area_weighted_normals(vertices, faces):
     return M.normalize_normals(n)
 
 
+def numpy_morton_order(p, bits):
+    # the definition in numpy (the core's radix sort must give this permutation)
+    p = np.asarray(p, np.float64)
+    lo, hi = p.min(0), p.max(0)
+    q = ((p - lo) / np.maximum(hi - lo, 1e-300) * (2 ** bits - 1)).astype(np.uint64)
+    code = np.zeros(len(p), np.uint64)
+    for b in range(bits):
+        for a in range(3):
+            code |= ((q[:, a] >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b + a)
+    return np.argsort(code, kind="stable")
+
+
+@pytest.mark.parametrize("bits", [1, 4, 10, 21])
+def test_z_order_of_the_core_is_the_numpy_definition(bits):
+    rng = np.random.default_rng(bits)
+    p = rng.normal(size=(5000, 3)) * 1e3
+    p[:500] = p[500:1000]           # repeated points: equal codes keep their index order
+    p[1000:1200, 1] = 7.0           # ties along an axis
+    assert np.array_equal(V.morton_order(p, bits), numpy_morton_order(p, bits))
+    flat = p.copy()
+    flat[:, 2] = -3.0               # a degenerate axis
+    assert np.array_equal(V.morton_order(flat, bits), numpy_morton_order(flat, bits))
+    assert len(V.morton_order(np.zeros((0, 3)), bits)) == 0
+    with pytest.raises(ValueError, match="non-finite"):
+        V.morton_order(np.array([[0.0, np.nan, 1.0]]), bits)
+
+
 @pytest.mark.parametrize("scale", [1.0, 1e-150, 1e150])
 def test_area_weighted_normals_of_the_core_are_the_numpy_definition(scale):
     # the same floats, bit for bit: soups with zero-area and repeated faces, isolated vertices,

@@ -37,3 +37,33 @@ def progress_bar(description: str, total: int, enabled: bool = True, delay: floa
         if state["bar"] is not None:
             state["bar"].update(state["task"], completed=total)
             state["bar"].stop()
+
+
+def run_polled(work, poll, update, cancel, interval: float = 0.1):
+    """Runs work() (native code that releases the GIL) on a worker thread while this thread calls
+    update(poll()) every `interval` seconds: one call for the whole job, so no thread waits at the
+    seams between chunks, and still a live bar. Ctrl-C calls cancel(), waits for the worker to stop
+    and re-raises. Returns work()'s result; its exception is raised here."""
+    import threading
+
+    out: dict = {}
+
+    def target():
+        try:
+            out["value"] = work()
+        except BaseException as e:  # handed to the caller's thread
+            out["error"] = e
+
+    t = threading.Thread(target=target, name="sdprt-work", daemon=True)
+    t.start()
+    try:
+        while t.is_alive():
+            t.join(interval)
+            update(poll())
+    except KeyboardInterrupt:
+        cancel()
+        t.join()
+        raise
+    if "error" in out:
+        raise out["error"]
+    return out["value"]

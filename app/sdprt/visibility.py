@@ -144,30 +144,15 @@ def tracer_inputs(vertices, cell_size=0.0, max_distance=math.inf) -> tuple[np.nd
     return v32, math.ldexp(float(cell_size), -e2), tmax, e2
 
 
-def _spread_table(bits: int) -> np.ndarray:
-    """v -> v's bits spread to every third place (bit b to bit 3b), for v < 2^bits."""
-    v = np.arange(1 << bits, dtype=np.uint64)
-    out = np.zeros_like(v)
-    for b in range(bits):
-        out |= ((v >> np.uint64(b)) & np.uint64(1)) << np.uint64(3 * b)
-    return out
-
-
-_SPREAD10 = _spread_table(10)
-
-
 def morton_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
     """Permutation that sorts points along a Z-order curve. Tracing receivers (and storing
     triangles) in this order keeps neighbouring work on neighbouring cells and cache lines; the
-    bits do not depend on it."""
-    p = np.asarray(points, dtype=np.float64)
-    if len(p) == 0:
-        return np.zeros(0, np.int64)
-    lo, hi = p.min(0), p.max(0)
-    q = ((p - lo) / np.maximum(hi - lo, 1e-300) * (2 ** bits - 1)).astype(np.int64)
-    spread = _SPREAD10 if bits == 10 else _spread_table(bits)
-    code = spread[q[:, 0]] | (spread[q[:, 1]] << np.uint64(1)) | (spread[q[:, 2]] << np.uint64(2))
-    return np.argsort(code, kind="stable")
+    bits do not depend on it. Each coordinate is quantized to `bits` bits over the points' box and
+    the interleaved codes sorted stably (in the core: cuda_ext/cpu/order_cpu.h)."""
+    from . import _core
+
+    p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    return _core.morton_order(p, bits) if len(p) else np.zeros(0, np.int64)
 
 
 def faces_in_z_order(vertices: np.ndarray, faces) -> np.ndarray:
@@ -279,7 +264,7 @@ def trace_sweep(vertices, faces, normals, points, max_distance=math.inf, cell_si
     """Bits of every vertex by the sweep (cuda_ext/include/sdprt/sweep.h): node by node, all rays
     parallel, a 2D grid across each node; the same ray test, hence the same bits, as brute force."""
     from . import _core
-    from .progress import progress_bar
+    from .progress import progress_bar, run_polled
 
     t0 = time.perf_counter()
     v32, cell_size, tmax, e2 = tracer_inputs(vertices, cell_size, max_distance)
@@ -289,15 +274,15 @@ def trace_sweep(vertices, faces, normals, points, max_distance=math.inf, cell_si
     order = np.ascontiguousarray(morton_order(v32), dtype=np.int64)
     sweep = _core.Sweep(v32, f32, v32, nrm, x, tmax, offset_scale(v32), cell_size, order, int(threads))
     t1 = time.perf_counter()
-    totals: dict = {}
     n = len(x)
-    chunk = max(16, -(-n // 8))  # ~8 calls: a progress bar, and many nodes for every thread to share
-    with progress_bar("tracing (sweep)", n, enabled=progress is not False) as update:
-        for k0 in range(0, n, chunk):
-            k1 = min(n, k0 + chunk)
-            for k, val in sweep.run(k0, k1, int(threads)).items():
-                totals[k] = totals.get(k, 0) + val
-            update(k1)
+    # all nodes in one call (a call's last node keeps one thread waiting on the other), polled
+    # for the progress bar from this thread
+    if progress is False:
+        totals = sweep.run(0, n, int(threads))
+    else:
+        with progress_bar("tracing (sweep)", n, enabled=True) as update:
+            totals = run_polled(lambda: sweep.run(0, n, int(threads)), lambda: sweep.nodes_done, update,
+                                sweep.cancel)
     bits = np.zeros((len(v32), words_per_vertex(n)), dtype=np.uint32)
     sweep.bits(bits, int(threads))
     t2 = time.perf_counter()

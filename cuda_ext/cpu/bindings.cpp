@@ -16,6 +16,7 @@
 #include "../cuda/cuda_api.h"
 #include "grid_cpu.h"
 #include "normals_cpu.h"
+#include "order_cpu.h"
 #include "sweep_cpu.h"
 #include "retrace_rule_cpu.h"
 #include "trace_cpu.h"
@@ -175,6 +176,22 @@ NB_MODULE(_core, m) {
         return std::vector<int>{lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]};
       });
 
+  m.def("morton_order",
+        [](In<double, 3> points, int bits) {
+          if (bits < 1 || bits > 21) throw std::invalid_argument("bits must be in 1..21");
+          const int64_t n = (int64_t)points.shape(0);
+          require_finite(points.data(), points.size(), "points");
+          int64_t* out = new int64_t[(size_t)std::max<int64_t>(n, 1)];
+          nb::capsule owner(out, [](void* p) noexcept { delete[] (int64_t*)p; });
+          {
+            nb::gil_scoped_release release;
+            morton_order(points.data(), n, bits, out);
+          }
+          return nb::ndarray<nb::numpy, int64_t, nb::shape<-1>>(out, {(size_t)n}, owner);
+        },
+        "points"_a, "bits"_a = 10,
+        "The permutation sorting points along a Z-order curve (stable; visibility.morton_order).");
+
   m.def("area_weighted_normals",
         [](In<double, 3> vertices, In<int32_t, 3> faces) {
           const int64_t nv = (int64_t)vertices.shape(0), nf = (int64_t)faces.shape(0);
@@ -289,6 +306,8 @@ NB_MODULE(_core, m) {
              s.bits(out.data(), threads);
            },
            "out"_a, "threads"_a = 0)
+      .def_prop_ro("nodes_done", &HostSweep::nodes_done, "Nodes swept so far; readable while run() works.")
+      .def("cancel", &HostSweep::cancel, "Make a run() in progress (or the next) stop at its next node and raise.")
       .def_prop_ro("cell_size", &HostSweep::cell)
       .def_prop_ro("entries", &HostSweep::entries)
       .def_prop_ro("seconds_binning", &HostSweep::seconds_binning);

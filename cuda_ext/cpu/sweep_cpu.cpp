@@ -1,5 +1,7 @@
 #include "sweep_cpu.h"
 
+#include "order_cpu.h"
+
 #include <omp.h>
 
 #if defined(__SSE2__)
@@ -252,8 +254,7 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
       key[t] = max_(max_(sign * p[kz], sign * p[3 + kz]), sign * p[6 + kz]);
     }
     std::vector<int32_t> o(n_faces);
-    for (int64_t t = 0; t < n_faces; ++t) o[t] = (int32_t)t;
-    std::stable_sort(o.begin(), o.end(), [&](int32_t a, int32_t b) { return key[a] > key[b]; });
+    order_descending(key.data(), n_faces, o.data());
     int32_t* ids = depth_ids_.data() + (size_t)c * n_faces;
     float* C = depth_corners_.data() + 9 * (size_t)c * n_faces;
     for (int64_t i = 0; i < n_faces; ++i) {
@@ -302,7 +303,12 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
     double my_bin = 0.0;
 #pragma omp for schedule(dynamic, 1) nowait
     for (int k = k0; k < k1; ++k) try {
-      if (!ready) continue;
+      // counted when the node is left, whichever way: the progress a caller polls
+      struct Done {
+        std::atomic<int64_t>& n;
+        ~Done() { n.fetch_add(1, std::memory_order_relaxed); }
+      } done{nodes_done_};
+      if (!ready || cancelled_.load(std::memory_order_relaxed)) continue;
       const double tb = omp_get_wtime();
       const double* dk = dirs_.data() + 3 * k;
       const SweepFrame f = make_sweep_frame(V3{(float)dk[0], (float)dk[1], (float)dk[2]}, tmax_);
@@ -521,6 +527,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       bin_total += my_bin;
     }
   }
+  if (cancelled_) throw std::runtime_error("sweep: cancelled");
   if (out_of_memory) throw std::runtime_error("sweep: out of memory for a node's 2D grid");
   if (too_many)
     throw std::invalid_argument("sweep: a node's 2D grid would hold 2^32 or more (cell, triangle) entries; "

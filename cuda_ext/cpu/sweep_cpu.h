@@ -2,6 +2,7 @@
 // (OpenMP), each node's 2D grid built and queried by one thread, so each node's row of bits has one
 // writer. Bits come out node-major (one row of receivers per node) and are transposed at the end.
 #pragma once
+#include <atomic>
 #include <cmath>
 #include <cstdint>
 #include <memory>
@@ -25,6 +26,11 @@ class HostSweep {
   TraceStats run(int k0, int k1, int threads);
   // The bits, R x W, from the rows of every node.
   void bits(uint32_t* out, int threads) const;
+
+  // Nodes swept so far (all calls), readable while run() works on other threads.
+  int64_t nodes_done() const { return nodes_done_.load(std::memory_order_relaxed); }
+  // Makes run() skip the nodes it has not begun and throw: from another thread, to interrupt it.
+  void cancel() { cancelled_.store(true, std::memory_order_relaxed); }
 
   float cell() const { return cell_; }
   int64_t n_receivers() const { return n_recv_; }
@@ -55,6 +61,8 @@ class HostSweep {
   std::vector<std::shared_ptr<SweepScratch>> scratch_;  // one per thread
   int64_t entries_ = 0;
   double seconds_bin_ = 0.0;
+  std::atomic<int64_t> nodes_done_{0};
+  std::atomic<bool> cancelled_{false};
 };
 
 }  // namespace sdprt
