@@ -67,6 +67,8 @@ def run(args) -> int:
         return dynamic.bake_scene_cli(args)
     if args.frame is not None or args.incremental:
         raise ValueError("--frame and --incremental apply to scene files, not to a mesh file")
+    import trimesh  # noqa: F401  (before the clock: its ~0.7 s import is not part of the bake)
+
     t_start = time.perf_counter()
     mesh = load_mesh(args.input)
     points, weights = _points(args)
