@@ -126,6 +126,8 @@ def test_z_order_of_the_core_is_the_numpy_definition(bits):
     assert len(V.morton_order(np.zeros((0, 3)), bits)) == 0
     with pytest.raises(ValueError, match="non-finite"):
         V.morton_order(np.array([[0.0, np.nan, 1.0]]), bits)
+    with pytest.raises(ValueError, match=r"shape \(n, 3\)"):
+        V.morton_order(np.zeros((6, 2)), bits)
 
 
 @pytest.mark.parametrize("scale", [1.0, 1e-150, 1e150])

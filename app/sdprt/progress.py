@@ -42,8 +42,8 @@ def progress_bar(description: str, total: int, enabled: bool = True, delay: floa
 def run_polled(work, poll, update, cancel, interval: float = 0.1):
     """Runs work() (native code that releases the GIL) on a worker thread while this thread calls
     update(poll()) every `interval` seconds: one call for the whole job, so no thread waits at the
-    seams between chunks, and still a live bar. Ctrl-C calls cancel(), waits for the worker to stop
-    and re-raises. Returns work()'s result; its exception is raised here."""
+    seams between chunks, and still a live bar. Ctrl-C (or any error here) calls cancel(), waits
+    for the worker to stop and re-raises. Returns work()'s result; its exception is raised here."""
     import threading
 
     out: dict = {}
@@ -60,7 +60,7 @@ def run_polled(work, poll, update, cancel, interval: float = 0.1):
         while t.is_alive():
             t.join(interval)
             update(poll())
-    except KeyboardInterrupt:
+    except BaseException:  # Ctrl-C, or the bar failing: the worker stops too
         cancel()
         t.join()
         raise

@@ -151,7 +151,9 @@ def morton_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
     the interleaved codes sorted stably (in the core: cuda_ext/cpu/order_cpu.h)."""
     from . import _core
 
-    p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"morton_order: points must have shape (n, 3), got {p.shape}")
     return _core.morton_order(p, bits) if len(p) else np.zeros(0, np.int64)
 
 
