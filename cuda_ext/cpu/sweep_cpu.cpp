@@ -26,6 +26,19 @@ namespace {
 
 int thread_count(int threads) { return threads > 0 ? threads : omp_get_max_threads(); }
 
+// c ? a : b by masks: GCC compiles the plain ternaries of the 2 x 2 fast path as jumps (on whether
+// the triangle spans a second column or row, a coin toss the predictor loses: 14M mispredicted
+// branches in the bunny's binning, by cachegrind's model).
+inline size_t pick(uint32_t c, size_t a, size_t b) {
+#if defined(__x86_64__) && defined(__GNUC__)
+  __asm__("test %1, %1\n\tcmovnz %2, %0" : "+r"(b) : "r"(c), "r"(a) : "cc");  // one cmov
+  return b;
+#else
+  const size_t m = (size_t)0 - (size_t)c;
+  return (a & m) | (b & ~m);
+#endif
+}
+
 int depth_class(const SweepFrame& f) { return 2 * f.ray.kz + (f.sign < 0.f ? 1 : 0); }
 
 // 2D cells per node: at most this many (the counts array of one thread), ~16 MB
@@ -370,8 +383,8 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
             // the one just before it (a cell counted twice in a row would)
             const uint32_t ox = rc[2] > rc[0], oy = rc[3] > rc[1];
             const size_t c00 = (size_t)rc[1] * nx + rc[0];
-            const size_t c10 = ox ? c00 + 1 : spare - 1, c01 = oy ? c00 + nx : spare;
-            const size_t c11 = (ox & oy) ? c00 + nx + 1 : spare + 1;
+            const size_t c10 = pick(ox, c00 + 1, spare - 1), c01 = pick(oy, c00 + nx, spare);
+            const size_t c11 = pick(ox & oy, c00 + nx + 1, spare + 1);
             cnt[c00] += 1;
             cnt[c10] += 1;
             cnt[c01] += 1;
@@ -404,9 +417,9 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
             const uint32_t ox = rc[2] > rc[0], oy = rc[3] > rc[1];
             const size_t c00 = (size_t)rc[1] * nx + rc[0];
             // a cell it does not cover is a spare head, each its own, that always points at the
-            // spare slot: no head waits on another, and no branch on a coin toss the predictor loses
-            const size_t c10 = ox ? c00 + 1 : spare, c01 = oy ? c00 + nx : spare + 1;
-            const size_t c11 = (ox & oy) ? c00 + nx + 1 : spare + 2;
+            // spare slot: no head waits on another, and (by pick) no branch on a coin toss
+            const size_t c10 = pick(ox, c00 + 1, spare), c01 = pick(oy, c00 + nx, spare + 1);
+            const size_t c11 = pick(ox & oy, c00 + nx + 1, spare + 2);
             out[head[c00]++] = e;
             out[head[c10]] = e;
             head[c10] += ox;
