@@ -232,3 +232,34 @@ def test_a_cancelled_sweep_stops_and_says_so():
     with pytest.raises(KeyboardInterrupt):
         run_polled(lambda: sw.run(0, len(x), 2), lambda: sw.nodes_done, interrupt, sw.cancel, interval=0.001)
     assert sw.entries < full.entries / 2
+
+
+def test_a_real_ctrl_c_during_a_polled_sweep_waits_for_the_worker():
+    # A real SIGINT interrupts this thread's wait; a Thread.join so interrupted can report the worker
+    # as stopped while it still runs (CPython 3.11), and a process that then exits with the worker
+    # inside OpenMP code aborts. run_polled must re-raise only once the sweep has returned.
+    import signal
+    import threading
+
+    from sdprt.progress import run_polled
+
+    make, x, _ = _sphere_sweep(t=125, subdivisions=5)  # seconds of work: the signal comes first
+    sw = make()
+    fired = threading.Event()
+
+    def interrupt():
+        fired.set()
+        signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)
+
+    timer = threading.Timer(0.3, interrupt)
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        timer.start()
+        with pytest.raises(KeyboardInterrupt):
+            run_polled(lambda: sw.run(0, len(x), 2), lambda: sw.nodes_done, lambda done: None, sw.cancel)
+    finally:
+        timer.cancel()
+        timer.join()
+        signal.signal(signal.SIGINT, old)
+    assert fired.is_set()
+    assert sw.nodes_done == len(x)  # every node swept or skipped: run() has returned

@@ -31,38 +31,53 @@ def progress_bar(description: str, total: int, enabled: bool = True, delay: floa
             state["bar"], state["task"] = bar, bar.add_task(description, total=total)
         state["bar"].update(state["task"], completed=done)
 
+    completed = False
     try:
         yield update
+        completed = True
     finally:
         if state["bar"] is not None:
-            state["bar"].update(state["task"], completed=total)
+            if completed:  # an interrupted bar stays where the work stopped
+                state["bar"].update(state["task"], completed=total)
             state["bar"].stop()
 
 
 def run_polled(work, poll, update, cancel, interval: float = 0.1):
     """Runs work() (native code that releases the GIL) on a worker thread while this thread calls
     update(poll()) every `interval` seconds: one call for the whole job, so no thread waits at the
-    seams between chunks, and still a live bar. Ctrl-C (or any error here) calls cancel(), waits
-    for the worker to stop and re-raises. Returns work()'s result; its exception is raised here."""
+    seams between chunks, and still a live bar. Ctrl-C (or any error here) calls cancel() and waits
+    until the worker has stopped (a second Ctrl-C does not cut that wait short), then re-raises.
+    Returns work()'s result; its exception is raised here.
+
+    Completion is an Event the worker sets, not Thread.join/is_alive: a join interrupted by a real
+    SIGINT can leave the thread marked as stopped while it still runs (CPython 3.11), and a process
+    that exits with the worker inside OpenMP code aborts."""
     import threading
 
     out: dict = {}
+    done = threading.Event()
 
     def target():
         try:
             out["value"] = work()
         except BaseException as e:  # handed to the caller's thread
             out["error"] = e
+        finally:
+            done.set()
 
     t = threading.Thread(target=target, name="sdprt-work", daemon=True)
     t.start()
     try:
-        while t.is_alive():
-            t.join(interval)
+        while not done.wait(interval):
             update(poll())
+        update(poll())
     except BaseException:  # Ctrl-C, or the bar failing: the worker stops too
         cancel()
-        t.join()
+        while not done.is_set():
+            try:
+                done.wait()
+            except KeyboardInterrupt:
+                pass
         raise
     if "error" in out:
         raise out["error"]
