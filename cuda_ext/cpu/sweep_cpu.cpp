@@ -26,9 +26,10 @@ namespace {
 
 int thread_count(int threads) { return threads > 0 ? threads : omp_get_max_threads(); }
 
-// c ? a : b by masks: GCC compiles the plain ternaries of the 2 x 2 fast path as jumps (on whether
-// the triangle spans a second column or row, a coin toss the predictor loses: 14M mispredicted
-// branches in the bunny's binning, by cachegrind's model).
+// c ? a : b without a jump (a cmov on x86-64, masks elsewhere): GCC compiles the plain ternaries
+// of the 2 x 2 fast path as jumps on whether the triangle spans a second column or row, a coin
+// toss the predictor loses (14.5M mispredicted branches in the bunny's binning, by cachegrind's
+// model; the run ~10% slower).
 inline size_t pick(uint32_t c, size_t a, size_t b) {
 #if defined(__x86_64__) && defined(__GNUC__)
   __asm__("test %1, %1\n\tcmovnz %2, %0" : "+r"(b) : "r"(c), "r"(a) : "cc");  // one cmov

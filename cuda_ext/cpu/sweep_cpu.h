@@ -29,7 +29,8 @@ class HostSweep {
 
   // Nodes swept so far (all calls), readable while run() works on other threads.
   int64_t nodes_done() const { return nodes_done_.load(std::memory_order_relaxed); }
-  // Makes run() skip the nodes it has not begun and throw: from another thread, to interrupt it.
+  // Makes run() skip the nodes it has not begun and throw "cancelled", this call and every later
+  // one: from another thread, to interrupt a bake (progress.run_polled on Ctrl-C).
   void cancel() { cancelled_.store(true, std::memory_order_relaxed); }
 
   float cell() const { return cell_; }
