@@ -215,15 +215,16 @@ def test_one_polled_call_gives_the_chunked_calls_bits_and_a_rising_count():
 def test_a_cancelled_sweep_stops_and_says_so():
     from sdprt.progress import run_polled
 
-    make, x, _ = _sphere_sweep(t=45)
+    make, x, _ = _sphere_sweep(t=125, subdivisions=5)  # seconds of work: the interrupt comes first
     sw = make()
     sw.cancel()
     with pytest.raises(RuntimeError, match="cancelled"):
         sw.run(0, len(x), 1)
     assert sw.entries == 0  # no node was binned
     # Ctrl-C while polling: the worker is told to stop, waited for, and the interrupt goes on
-    full = make()
-    full.run(0, len(x), 2)
+    part = make()
+    part.run(0, 50, 2)
+    whole = part.entries * len(x) / 50  # about what a whole run bins
     sw = make()
 
     def interrupt(done):
@@ -231,7 +232,8 @@ def test_a_cancelled_sweep_stops_and_says_so():
 
     with pytest.raises(KeyboardInterrupt):
         run_polled(lambda: sw.run(0, len(x), 2), lambda: sw.nodes_done, interrupt, sw.cancel, interval=0.001)
-    assert sw.entries < full.entries / 2
+    assert sw.nodes_done == len(x)  # run() has returned
+    assert sw.entries < whole / 4
 
 
 def test_a_real_ctrl_c_during_a_polled_sweep_waits_for_the_worker():

@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <cmath>
 #include <string>
+#include <utility>
 
 #include <sdprt/bits.h>
 
@@ -32,6 +33,14 @@ using In1 = nb::ndarray<const T, nb::shape<-1>, nb::c_contig, nb::device::cpu>;
 using Bits = nb::ndarray<uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 
 namespace {
+
+// A new T[n] (at least one element) and the capsule that frees it: the storage of a numpy array
+// handed to Python.
+template <class T>
+std::pair<T*, nb::capsule> owned_array(size_t n) {
+  T* p = new T[std::max<size_t>(n, 1)];
+  return {p, nb::capsule(p, [](void* q) noexcept { delete[] (T*)q; })};
+}
 
 template <class T>
 void require_finite(const T* p, size_t n, const char* what) {
@@ -181,8 +190,7 @@ NB_MODULE(_core, m) {
           if (bits < 1 || bits > 21) throw std::invalid_argument("bits must be in 1..21");
           const int64_t n = (int64_t)points.shape(0);
           require_finite(points.data(), points.size(), "points");
-          int64_t* out = new int64_t[(size_t)std::max<int64_t>(n, 1)];
-          nb::capsule owner(out, [](void* p) noexcept { delete[] (int64_t*)p; });
+          auto [out, owner] = owned_array<int64_t>((size_t)n);
           {
             nb::gil_scoped_release release;
             morton_order(points.data(), n, bits, out);
@@ -197,8 +205,7 @@ NB_MODULE(_core, m) {
           const int64_t nv = (int64_t)vertices.shape(0), nf = (int64_t)faces.shape(0);
           require_faces(faces, nv);
           const int32_t* f = faces.data();
-          double* out = new double[3 * (size_t)std::max<int64_t>(nv, 1)];
-          nb::capsule owner(out, [](void* p) noexcept { delete[] (double*)p; });
+          auto [out, owner] = owned_array<double>(3 * (size_t)nv);
           {
             nb::gil_scoped_release release;
             area_weighted_normals(vertices.data(), nv, f, nf, out);
@@ -235,8 +242,7 @@ NB_MODULE(_core, m) {
           require_finite(dirs.data(), dirs.size(), "directions");
           const int64_t R = (int64_t)nrm.shape(0);
           const int N = (int)dirs.shape(0), W = words_per_vertex(N);
-          uint32_t* out = new uint32_t[(size_t)std::max<int64_t>(1, R * W)];
-          nb::capsule owner(out, [](void* p) noexcept { delete[] (uint32_t*)p; });
+          auto [out, owner] = owned_array<uint32_t>((size_t)(R * W));
           {
             nb::gil_scoped_release release;
             front_words_host(nrm.data(), R, dirs.data(), N, out, threads);
@@ -306,8 +312,10 @@ NB_MODULE(_core, m) {
              s.bits(out.data(), threads);
            },
            "out"_a, "threads"_a = 0)
-      .def_prop_ro("nodes_done", &HostSweep::nodes_done, "Nodes swept so far; readable while run() works.")
-      .def("cancel", &HostSweep::cancel, "Make a run() in progress (or the next) stop at its next node and raise.")
+      .def_prop_ro("nodes_done", &HostSweep::nodes_done,
+                   "Nodes run() has finished or skipped so far; readable while it works.")
+      .def("cancel", &HostSweep::cancel,
+           "Make run() skip the nodes it has not begun and raise, this call and every later one.")
       .def_prop_ro("cell_size", &HostSweep::cell)
       .def_prop_ro("entries", &HostSweep::entries)
       .def_prop_ro("seconds_binning", &HostSweep::seconds_binning);

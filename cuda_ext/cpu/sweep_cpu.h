@@ -27,7 +27,7 @@ class HostSweep {
   // The bits, R x W, from the rows of every node.
   void bits(uint32_t* out, int threads) const;
 
-  // Nodes swept so far (all calls), readable while run() works on other threads.
+  // Nodes run() has finished or skipped (after cancel), all calls; readable while it works.
   int64_t nodes_done() const { return nodes_done_.load(std::memory_order_relaxed); }
   // Makes run() skip the nodes it has not begun and throw "cancelled", this call and every later
   // one: from another thread, to interrupt a bake (progress.run_polled on Ctrl-C).
