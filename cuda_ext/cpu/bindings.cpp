@@ -16,6 +16,7 @@
 
 #include "../cuda/cuda_api.h"
 #include "grid_cpu.h"
+#include "hit4_cpu.h"
 #include "normals_cpu.h"
 #include "order_cpu.h"
 #include "sweep_cpu.h"
@@ -43,11 +44,11 @@ std::pair<T*, nb::capsule> owned_array(size_t n) {
 }
 
 template <class T>
-void require_finite(const T* p, size_t n, const char* what) {
+void require_finite(const T* p, size_t n, const char* what, size_t row = 3) {
   for (size_t i = 0; i < n; ++i)
     if (!std::isfinite((double)p[i]))
       throw std::invalid_argument(std::string(what) + " has a non-finite value (NaN or inf) at row " +
-                                  std::to_string(i / 3));
+                                  std::to_string(i / row));
 }
 
 void require_faces(const In<int32_t, 3>& faces, int64_t nv) {
@@ -199,6 +200,46 @@ NB_MODULE(_core, m) {
         },
         "points"_a, "bits"_a = 10,
         "The permutation sorting points along a Z-order curve (stable; visibility.morton_order).");
+
+  m.def("ray_triangle_hits",
+        [](In<float, 3> origins, In<float, 3> dirs, In<float, 9> tris, float tmax, bool four) {
+          const int64_t nr = (int64_t)origins.shape(0), nt = (int64_t)tris.shape(0);
+          if ((int64_t)dirs.shape(0) != nr) throw std::invalid_argument("origins and dirs must have as many rows");
+          require_finite(origins.data(), origins.size(), "origins");
+          require_finite(dirs.data(), dirs.size(), "dirs");
+          require_finite(tris.data(), tris.size(), "tris", 9);
+          if (!(tmax > 0)) throw std::invalid_argument("tmax must be positive");
+          for (int64_t r = 0; r < nr; ++r) {
+            const float* d = dirs.data() + 3 * r;
+            if (d[0] == 0.f && d[1] == 0.f && d[2] == 0.f) throw std::invalid_argument("a direction is zero");
+          }
+          auto [out, owner] = owned_array<uint8_t>((size_t)(nr * nt));
+          {
+            nb::gil_scoped_release release;
+            const float* T = tris.data();
+            for (int64_t r = 0; r < nr; ++r) {
+              const float* o = origins.data() + 3 * r;
+              const float* d = dirs.data() + 3 * r;
+              const RayPre ray = make_ray(V3{o[0], o[1], o[2]}, V3{d[0], d[1], d[2]}, tmax);
+              uint8_t* row = out + (size_t)r * nt;
+              if (!four) {
+                for (int64_t t = 0; t < nt; ++t) row[t] = hit_any(ray, T + 9 * t);
+                continue;
+              }
+              const int axes = axes_code(ray);
+              for (int64_t t = 0; t < nt; t += 4) {
+                const float* p[4];
+                for (int l = 0; l < 4; ++l) p[l] = T + 9 * std::min<int64_t>(t + l, nt - 1);
+                const unsigned h = hit_any4(ray, axes, p);
+                for (int l = 0; l < 4 && t + l < nt; ++l) row[t + l] = (h >> l) & 1u;
+              }
+            }
+          }
+          return nb::ndarray<nb::numpy, uint8_t, nb::shape<-1, -1>>(out, {(size_t)nr, (size_t)nt}, owner);
+        },
+        "origins"_a, "dirs"_a, "tris"_a, "tmax"_a = INFINITY, "four"_a = false,
+        "Every ray against every triangle (rows of 9 floats) by the watertight test: hit_any one at a "
+        "time, or (four=True) the sweep's hit_any4, four triangles at once. For tests.");
 
   m.def("area_weighted_normals",
         [](In<double, 3> vertices, In<int32_t, 3> faces) {

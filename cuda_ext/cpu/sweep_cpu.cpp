@@ -1,5 +1,6 @@
 #include "sweep_cpu.h"
 
+#include "hit4_cpu.h"
 #include "order_cpu.h"
 
 #include <omp.h>
@@ -45,27 +46,57 @@ int depth_class(const SweepFrame& f) { return 2 * f.ray.kz + (f.sign < 0.f ? 1 :
 // 2D cells per node: at most this many (the counts array of one thread), ~16 MB
 constexpr int64_t kMaxCells2D = int64_t(1) << 22;
 
-// A triangle in a cell, with what a ray checks before the ray test, so that a cell's list is read
-// in one sweep of memory: the largest depth key (a cell's list is sorted by it, far side first,
-// and a ray stops reading at the first triangle wholly behind it) and the padded 2D box.
-// The box is in fixed point, 1/16 of a cell (kSub), rounded down at both ends; the query rounds
+// A triangle as the first pass of a node leaves it, far side first: its largest depth key and its
+// padded 2D box in fixed point, 1/16 of a cell (kSub), rounded down at both ends; the query rounds
 // its origin the same way, and floor is monotone, so the prefilter never drops a triangle whose
 // padded box holds the origin.
-struct Entry {
+struct TriBox {
   float hmax;
   uint32_t tri;
   uint16_t x0, x1, y0, y1;
 };
 constexpr float kSub = 16.f;
-static_assert(sizeof(Entry) == 16, "boxes4 writes an Entry as four 32-bit lanes");
+static_assert(sizeof(TriBox) == 16, "boxes4 writes a TriBox as four 32-bit lanes");
 constexpr int64_t kMaxCellsAxis = 4095;  // kSub * cells fits 16 bits
+
+// A triangle in a cell's list, with what a ray checks before the ray test, in 8 bytes so that a
+// cell's list is read in one sweep of memory and the lists of a node take half the lines they did
+// in 16 (writing them was the binning's largest part; 16 -> 8 bytes of the same writes cut it by
+// a fifth): in w, the depth key quantized (a cell's list is sorted by it, far side first, and a ray
+// stops at the first triangle wholly behind it) above the box cut to the cell, 4 bits a side.
+// Bunny, t = 21, one thread: the run 981-1075 -> 822-902 ms (4 alternating pairs), although the
+// coarser depth key lets ~1.4 more triangles a ray through to the test (21.2M -> 27.2M tests; 16
+// bits of depth, with 28 of triangle, let 25.3M through and were no faster).
+// An entry is tri | w << 32, w = depth << 20 | the box's lanes, 5 bits each: x0, y0, 15 - x1,
+// 15 - y1 (in 1/16 cell, within the cell).
+using Entry = uint64_t;
+
+// The depth key in 12 bits, rounded down: monotone (a float difference and product round
+// monotonically, as do the clamp and the truncation), so a list sorted by the key is sorted by
+// this, and q(hmax) < q(H) implies hmax < H: a ray that stops there stops no earlier than it did
+// on the float key (it may test a few triangles of equal q more, which the exact test rejects).
+constexpr int kDepthShift = 20;
+struct DepthQ {
+  float lo = 0.f, scale = 0.f;
+  uint32_t operator()(float h) const {
+    return (uint32_t)(int32_t)min_(4095.f, max_(0.f, (h - lo) * scale)) << kDepthShift;
+  }
+};
+
+// The box test of a query against an entry, all four sides in one subtraction: lane j of the
+// query (qx, qy, 15 - qx, 15 - qy, each 0..15) with its guard bit 16 set, less lane j of the
+// entry (0..15), keeps the guard iff the query's lane is at least the entry's; no lane borrows.
+constexpr uint32_t kBoxGuards = 0x84210u, kBoxMask = 0xFFFFFu;
+inline uint32_t box_lanes(uint32_t a, uint32_t b, uint32_t c, uint32_t d) { return a | b << 5 | c << 10 | d << 15; }
+inline uint32_t box_holds(uint32_t query, uint32_t w) { return ((query - (w & kBoxMask)) & kBoxGuards) == kBoxGuards; }
 
 // A ray of the node: its receiver (processing order), depth key, cell and place in the cell.
 struct Query {
   int64_t i;
   float H;
   uint32_t cell;
-  uint16_t qx, qy;
+  uint32_t box;  // its lanes with guards (box_holds)
+  uint32_t depth;  // its quantized depth key, as an entry's w would hold it
 };
 
 // A triangle's padded 2D box in cell units (truncating non-negative values is floor, without a
@@ -80,9 +111,10 @@ struct BoxJob {
   float sx, sy, sign, x0, y0, inv;
   float padc;
   int32_t nx, ny;
-  Entry* rec;
+  TriBox* rec;
   int32_t* rect;
   float* hmin;  // per triangle id, or nullptr (only with max_distance)
+  float* hmax;  // the same
 };
 
 #if defined(__SSE2__)
@@ -119,7 +151,7 @@ int64_t boxes4(const BoxJob& b) {
     __m128 e1 = _mm_castsi128_ps(_mm_loadu_si128((const __m128i*)(b.id + i)));
     __m128 e2 = _mm_castsi128_ps(_mm_or_si128(q16(u0), _mm_slli_epi32(q16(u1), 16)));
     __m128 e3 = _mm_castsi128_ps(_mm_or_si128(q16(v0), _mm_slli_epi32(q16(v1), 16)));
-    _MM_TRANSPOSE4_PS(e0, e1, e2, e3);  // four Entry records: hmax, tri, x0 | x1 << 16, y0 | y1 << 16
+    _MM_TRANSPOSE4_PS(e0, e1, e2, e3);  // four TriBox records: hmax, tri, x0 | x1 << 16, y0 | y1 << 16
     float* rec = (float*)(b.rec + i);
     _mm_storeu_ps(rec, e0);
     _mm_storeu_ps(rec + 4, e1);
@@ -154,7 +186,7 @@ void boxes(const BoxJob& b) {
     const float u1 = max_(0.f, max_(max_(AX, BX), CX) + b.padc);
     const float v0 = max_(0.f, min_(min_(AY, BY), CY) - b.padc);
     const float v1 = max_(0.f, max_(max_(AY, BY), CY) + b.padc);
-    Entry& e = b.rec[i];
+    TriBox& e = b.rec[i];
     e.hmax = max_(max_(b.sign * az[i], b.sign * bz[i]), b.sign * cz[i]);
     e.tri = (uint32_t)b.id[i];
     e.x0 = (uint16_t)(int32_t)min_(65535.f, u0 * kSub);
@@ -168,8 +200,10 @@ void boxes(const BoxJob& b) {
     rc[3] = min_(b.ny - 1, (int32_t)v1);
   }
   if (b.hmin)
-    for (int64_t i = 0; i < b.n; ++i)
+    for (int64_t i = 0; i < b.n; ++i) {
       b.hmin[b.id[i]] = min_(min_(b.sign * az[i], b.sign * bz[i]), b.sign * cz[i]);
+      b.hmax[b.id[i]] = max_(max_(b.sign * az[i], b.sign * bz[i]), b.sign * cz[i]);
+    }
 }
 
 }  // namespace
@@ -179,9 +213,9 @@ struct SweepScratch {
   std::vector<int64_t> front;  // receivers in front of the node
   std::vector<Query> queries, sorted;  // their rays, and the same in the order of their cells
   std::vector<uint32_t> qstart;
-  std::vector<Entry> rec;      // per triangle, far side first: its entry
+  std::vector<TriBox> rec;     // per triangle, far side first: its depth key and box
   std::vector<int32_t> rect;   // and its cells, x0, y0, x1, y1
-  std::vector<float> hmin;     // per triangle (only with max_distance)
+  std::vector<float> hmin, hmax;  // per triangle (only with max_distance)
   std::vector<uint32_t> start;
   std::vector<Entry> entries;
 };
@@ -306,7 +340,10 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         s.sorted.resize(n_recv_ + 1);
         s.rect.resize(4 * (size_t)nf);
       }
-      if (bounded && s.hmin.size() != (size_t)nf) s.hmin.resize(nf);
+      if (bounded && s.hmin.size() != (size_t)nf) {
+        s.hmin.resize(nf);
+        s.hmax.resize(nf);
+      }
     } catch (const std::bad_alloc&) {
       out_of_memory = true;
       ready = false;  // this thread sweeps nothing
@@ -328,7 +365,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       const SweepFrame f = make_sweep_frame(V3{(float)dk[0], (float)dk[1], (float)dk[2]}, tmax_);
       uint32_t* row = rows_.data() + (size_t)k * row_words_;
       std::fill(row, row + row_words_, 0u);
-      float xlo = INFINITY, xhi = -INFINITY, ylo = INFINITY, yhi = -INFINITY;
+      float xlo = INFINITY, xhi = -INFINITY, ylo = INFINITY, yhi = -INFINITY, hlo = INFINITY, hhi = -INFINITY;
       for (int64_t v = 0; v < nv; ++v) {
         float X, Y, H;
         sweep_project(f, verts_.data() + 3 * v, X, Y, H);
@@ -336,6 +373,14 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         xhi = max_(xhi, X);
         ylo = min_(ylo, Y);
         yhi = max_(yhi, Y);
+        hlo = min_(hlo, H);
+        hhi = max_(hhi, H);
+      }
+      DepthQ depth_q;
+      if (hhi > hlo) {
+        depth_q.lo = hlo;
+        depth_q.scale = 4095.f / (hhi - hlo);
+        if (!std::isfinite(depth_q.scale)) depth_q.scale = 0.f;  // one level: still monotone
       }
       // The padding covers the difference between these projections and the test's own sheared
       // corners (a few ulps of M) by orders of magnitude, as the 3D grid's cell padding does.
@@ -374,7 +419,8 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         // pass 1, far side first: each triangle's entry and cells, kept for the scatter, and the
         // counts of its cells
         boxes(BoxJob{corner, depth_ids_.data() + (size_t)c * nf, nf, f.ray.sx, f.ray.sy, f.sign, x0, y0, inv, padc,
-                     (int32_t)nx, (int32_t)ny, s.rec.data(), s.rect.data(), bounded ? s.hmin.data() : nullptr});
+                     (int32_t)nx, (int32_t)ny, s.rec.data(), s.rect.data(), bounded ? s.hmin.data() : nullptr,
+                     bounded ? s.hmax.data() : nullptr});
         uint32_t* cnt = s.start.data() + 1;  // cell c's count in start[c + 1]
         for (int64_t i = 0; i < nf; ++i) {
           const int32_t* rc = s.rect.data() + 4 * i;
@@ -411,7 +457,13 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         Entry* out = s.entries.data();
         for (int64_t i = 0; i < nf; ++i) {
           const int32_t* rc = s.rect.data() + 4 * i;
-          const Entry e = s.rec[i];
+          const TriBox& tb4 = s.rec[i];
+          const uint64_t tri = tb4.tri, dq = depth_q(tb4.hmax);
+          // the box cut to a cell: its low side where the cell is its first, its high side where
+          // the cell is its last (the rest of the cell otherwise)
+          const uint32_t xl = tb4.x0 - ((uint32_t)rc[0] << 4), yl = tb4.y0 - ((uint32_t)rc[1] << 4);
+          const uint32_t xh = 15u - min_<uint32_t>(15u, tb4.x1 - ((uint32_t)rc[2] << 4));
+          const uint32_t yh = 15u - min_<uint32_t>(15u, tb4.y1 - ((uint32_t)rc[3] << 4));
           if (rc[2] - rc[0] <= 1 && rc[3] - rc[1] <= 1) {
             // the same 2 x 2 cells; a cell the triangle does not cover gets the write in the
             // spare slot past the end, and its head does not move
@@ -421,16 +473,23 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
             // spare slot: no head waits on another, and (by pick) no branch on a coin toss
             const size_t c10 = pick(ox, c00 + 1, spare), c01 = pick(oy, c00 + nx, spare + 1);
             const size_t c11 = pick(ox & oy, c00 + nx + 1, spare + 2);
-            out[head[c00]++] = e;
-            out[head[c10]] = e;
+            const uint32_t mx = ox - 1u, my = oy - 1u;  // all ones where the cell is also the last
+            const uint32_t A = xl, B = yl << 5, C = xh << 10, D = yh << 15;
+            const uint64_t hi = tri | dq << 32;
+            out[head[c00]++] = hi | (uint64_t)(A | B | (C & mx) | (D & my)) << 32;
+            out[head[c10]] = hi | (uint64_t)(B | C | (D & my)) << 32;
             head[c10] += ox;
-            out[head[c01]] = e;
+            out[head[c01]] = hi | (uint64_t)(A | (C & mx) | D) << 32;
             head[c01] += oy;
-            out[head[c11]] = e;
+            out[head[c11]] = hi | (uint64_t)(C | D) << 32;
             head[c11] += ox & oy;
           } else {
             for (int32_t y = rc[1]; y <= rc[3]; ++y)
-              for (int32_t x = rc[0]; x <= rc[2]; ++x) out[head[(size_t)y * nx + x]++] = e;
+              for (int32_t x = rc[0]; x <= rc[2]; ++x) {
+                const uint32_t lanes = box_lanes(x == rc[0] ? xl : 0u, y == rc[1] ? yl : 0u, x == rc[2] ? xh : 0u,
+                                                 y == rc[3] ? yh : 0u);
+                out[head[(size_t)y * nx + x]++] = tri | (dq | lanes) << 32;
+              }
           }
         }
       }
@@ -478,8 +537,9 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         qr.H = H;
         if (fx >= 0.f && fy >= 0.f && fx < (float)nx && fy < (float)ny) {
           qr.cell = (uint32_t)((size_t)(int32_t)fy * nx + (size_t)(int32_t)fx);
-          qr.qx = (uint16_t)(fx * kSub);
-          qr.qy = (uint16_t)(fy * kSub);
+          const uint32_t qx = (uint32_t)(fx * kSub) & 15u, qy = (uint32_t)(fy * kSub) & 15u;
+          qr.box = box_lanes(qx, qy, 15u - qx, 15u - qy) | kBoxGuards;
+          qr.depth = depth_q(H);
           ++s.qstart[qr.cell + 1];
         } else {
           qr.cell = UINT32_MAX;
@@ -489,6 +549,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       }
       for (int64_t c = 0; c < ncell; ++c) s.qstart[c + 1] += s.qstart[c];
       const int64_t n_in = s.qstart[ncell];
+      const int axes = axes_code(f.ray);
       for (int64_t q = 0; q < n_front; ++q) {
         const Query& qr = s.queries[q];
         if (qr.cell != UINT32_MAX) s.sorted[s.qstart[qr.cell]++] = qr;
@@ -500,7 +561,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         const int64_t r = order_[i];
         const float* op = origins_.data() + 3 * i;
         const float H = qr.H;
-        const uint16_t qx = qr.qx, qy = qr.qy;
+        const uint32_t qbox = qr.box, qdepth = qr.depth;
         const size_t cell = qr.cell;
         const uint32_t e0 = cell ? s.start[cell - 1] : 0u, e1 = s.start[cell];
         const RayPre ray = sweep_ray(f, V3{op[0], op[1], op[2]});
@@ -512,18 +573,21 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         while (!occ && e < e1) {
           int nc = 0;
           for (; e < e1 && nc < 64; ++e) {
-            const Entry& en = s.entries[e];
-            if (!(en.hmax > H)) {
+            const Entry en = s.entries[e];
+            const uint32_t tri = (uint32_t)en, w = (uint32_t)(en >> 32);
+            if (w < qdepth) {  // this and every later one wholly behind the origin
               e = e1;
               break;
             }
-            cand[nc] = en.tri;
-            nc += (qx >= en.x0) & (qx <= en.x1) & (qy >= en.y0) & (qy <= en.y1) &
-                  (!bounded || sweep_depth_may_hit(f, s.hmin[en.tri], en.hmax, H));
+            cand[nc] = tri;
+            nc += box_holds(qbox, w) & (!bounded || sweep_depth_may_hit(f, s.hmin[tri], s.hmax[tri], H));
           }
-          for (int j = 0; j < nc; ++j) {
-            ++st.tri_tests;
-            if (hit_any(ray, tri_.data() + 9 * (size_t)cand[j])) {
+          // four at a time (hit4_cpu.h), the last repeated to fill the four
+          for (int j = 0; j < nc; j += 4) {
+            const float* p[4];
+            for (int l = 0; l < 4; ++l) p[l] = tri_.data() + 9 * (size_t)cand[min_(j + l, nc - 1)];
+            st.tri_tests += (uint64_t)min_(4, nc - j);
+            if (hit_any4(ray, axes, p)) {
               occ = true;
               break;
             }
