@@ -1,4 +1,5 @@
-"""The sweep's four-at-a-time ray/triangle test (cuda_ext/cpu/hit4_cpu.h) against the scalar
+"""The sweep's four- and eight-at-a-time ray/triangle tests (cuda_ext/cpu/hit4_cpu.h; eight where
+the processor has AVX2) against the scalar
 watertight test every backend shares (include/sdprt/ray_triangle.h): the same answer for every
 ray and triangle, on the cases where float rounding decides (rays through vertices and edges,
 where the edge functions are zero and hit_any decides in double)."""
@@ -8,13 +9,20 @@ import pytest
 from sdprt import _core
 
 
+WIDTHS = [4, 8] if _core.has_hit8() else [4]
+
+
 def both(o, d, tris, tmax=np.inf):
+    """The scalar test's hits, and the wide tests' (the same, or the first that differs)."""
     o = np.ascontiguousarray(o, np.float32)
     d = np.ascontiguousarray(d, np.float32)
     tris = np.ascontiguousarray(tris, np.float32).reshape(-1, 9)
-    one = _core.ray_triangle_hits(o, d, tris, tmax, False)
-    four = _core.ray_triangle_hits(o, d, tris, tmax, True)
-    return one, four
+    one = _core.ray_triangle_hits(o, d, tris, tmax, 1)
+    for w in WIDTHS:
+        wide = _core.ray_triangle_hits(o, d, tris, tmax, w)
+        if not np.array_equal(one, wide):
+            return one, wide
+    return one, wide
 
 
 def unit(v):
@@ -30,7 +38,7 @@ def icosphere(level):
 
 def test_four_at_a_time_equals_one_at_a_time_on_random_rays():
     rng = np.random.default_rng(1)
-    tris = rng.normal(size=(203, 9))  # not a multiple of four: the last group repeats a triangle
+    tris = rng.normal(size=(203, 9))  # not a multiple of four or eight: the last group repeats one
     o = rng.normal(size=(300, 3)) * 2
     d = rng.normal(size=(300, 3))
     one, four = both(o, d, tris)
@@ -92,8 +100,10 @@ def test_ray_triangle_hits_refuses_bad_input():
     t = np.zeros((1, 9), np.float32)
     o = np.zeros((1, 3), np.float32)
     with pytest.raises(ValueError, match="zero"):
-        _core.ray_triangle_hits(o, o, t, np.inf, True)
+        _core.ray_triangle_hits(o, o, t, np.inf, 4)
     with pytest.raises(ValueError, match="finite|NaN"):
-        _core.ray_triangle_hits(np.full((1, 3), np.nan, np.float32), o + 1, t, np.inf, True)
+        _core.ray_triangle_hits(np.full((1, 3), np.nan, np.float32), o + 1, t, np.inf, 4)
     with pytest.raises(ValueError, match="rows"):
-        _core.ray_triangle_hits(np.zeros((2, 3), np.float32), o + 1, t, np.inf, True)
+        _core.ray_triangle_hits(np.zeros((2, 3), np.float32), o + 1, t, np.inf, 4)
+    with pytest.raises(ValueError, match="width"):
+        _core.ray_triangle_hits(o, o + 1, t, np.inf, 3)

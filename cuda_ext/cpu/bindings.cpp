@@ -35,6 +35,14 @@ using Bits = nb::ndarray<uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu>;
 
 namespace {
 
+bool has_hit8() {
+#if defined(SDPRT_HIT8)
+  return cpu_has_avx2();
+#else
+  return false;
+#endif
+}
+
 // A new T[n] (at least one element) and the capsule that frees it: the storage of a numpy array
 // handed to Python.
 template <class T>
@@ -202,7 +210,9 @@ NB_MODULE(_core, m) {
         "The permutation sorting points along a Z-order curve (stable; visibility.morton_order).");
 
   m.def("ray_triangle_hits",
-        [](In<float, 3> origins, In<float, 3> dirs, In<float, 9> tris, float tmax, bool four) {
+        [](In<float, 3> origins, In<float, 3> dirs, In<float, 9> tris, float tmax, int width) {
+          if (width != 1 && width != 4 && width != 8) throw std::invalid_argument("width must be 1, 4 or 8");
+          if (width == 8 && !has_hit8()) throw std::invalid_argument("width 8 needs AVX2, which this processor lacks");
           const int64_t nr = (int64_t)origins.shape(0), nt = (int64_t)tris.shape(0);
           if ((int64_t)dirs.shape(0) != nr) throw std::invalid_argument("origins and dirs must have as many rows");
           require_finite(origins.data(), origins.size(), "origins");
@@ -222,24 +232,29 @@ NB_MODULE(_core, m) {
               const float* d = dirs.data() + 3 * r;
               const RayPre ray = make_ray(V3{o[0], o[1], o[2]}, V3{d[0], d[1], d[2]}, tmax);
               uint8_t* row = out + (size_t)r * nt;
-              if (!four) {
+              if (width == 1) {
                 for (int64_t t = 0; t < nt; ++t) row[t] = hit_any(ray, T + 9 * t);
                 continue;
               }
               const int axes = axes_code(ray);
-              for (int64_t t = 0; t < nt; t += 4) {
-                const float* p[4];
-                for (int l = 0; l < 4; ++l) p[l] = T + 9 * std::min<int64_t>(t + l, nt - 1);
+              for (int64_t t = 0; t < nt; t += width) {
+                const float* p[8];
+                for (int l = 0; l < 8; ++l) p[l] = T + 9 * std::min<int64_t>(t + std::min(l, width - 1), nt - 1);
+#if defined(SDPRT_HIT8)
+                const unsigned h = width == 8 ? hit_any8(ray, axes, p) : hit_any4(ray, axes, p);
+#else
                 const unsigned h = hit_any4(ray, axes, p);
-                for (int l = 0; l < 4 && t + l < nt; ++l) row[t + l] = (h >> l) & 1u;
+#endif
+                for (int l = 0; l < width && t + l < nt; ++l) row[t + l] = (h >> l) & 1u;
               }
             }
           }
           return nb::ndarray<nb::numpy, uint8_t, nb::shape<-1, -1>>(out, {(size_t)nr, (size_t)nt}, owner);
         },
-        "origins"_a, "dirs"_a, "tris"_a, "tmax"_a = INFINITY, "four"_a = false,
+        "origins"_a, "dirs"_a, "tris"_a, "tmax"_a = INFINITY, "width"_a = 1,
         "Every ray against every triangle (rows of 9 floats) by the watertight test: hit_any one at a "
-        "time, or (four=True) the sweep's hit_any4, four triangles at once. For tests.");
+        "time (width 1), or the sweep's hit_any4 or hit_any8, four or eight triangles at once. For tests.");
+  m.def("has_hit8", &has_hit8, "Whether the sweep tests eight triangles at once here (AVX2).");
 
   m.def("area_weighted_normals",
         [](In<double, 3> vertices, In<int32_t, 3> faces) {

@@ -19,6 +19,7 @@
 #include <cmath>
 #include <memory>
 #include <new>
+#include <type_traits>
 #include <stdexcept>
 
 namespace sdprt {
@@ -550,6 +551,28 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       for (int64_t c = 0; c < ncell; ++c) s.qstart[c + 1] += s.qstart[c];
       const int64_t n_in = s.qstart[ncell];
       const int axes = axes_code(f.ray);
+#if defined(SDPRT_HIT8)
+      const int group = cpu_has_avx2() ? 8 : 4;
+#endif
+      // The candidates cand[0, nc) of a ray, four or eight at a time (hit4_cpu.h; the last one
+      // repeated to fill a group): eight with AVX2 took the bunny's ray phase ~8% below four.
+      const float* const tri = tri_.data();
+      auto test_groups = [&](const RayPre& ray, const uint32_t* cand, int nc, auto width) {
+        constexpr int G = decltype(width)::value;
+        for (int j = 0; j < nc; j += G) {
+          const float* p[G];
+          for (int l = 0; l < G; ++l) p[l] = tri + 9 * (size_t)cand[min_(j + l, nc - 1)];
+          st.tri_tests += (uint64_t)min_(G, nc - j);
+          bool hit;
+#if defined(SDPRT_HIT8)
+          if constexpr (G == 8) hit = hit_any8(ray, axes, p);
+          else
+#endif
+            hit = hit_any4(ray, axes, p);
+          if (hit) return true;
+        }
+        return false;
+      };
       for (int64_t q = 0; q < n_front; ++q) {
         const Query& qr = s.queries[q];
         if (qr.cell != UINT32_MAX) s.sorted[s.qstart[qr.cell]++] = qr;
@@ -582,16 +605,12 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
             cand[nc] = tri;
             nc += box_holds(qbox, w) & (!bounded || sweep_depth_may_hit(f, s.hmin[tri], s.hmax[tri], H));
           }
-          // four at a time (hit4_cpu.h), the last repeated to fill the four
-          for (int j = 0; j < nc; j += 4) {
-            const float* p[4];
-            for (int l = 0; l < 4; ++l) p[l] = tri_.data() + 9 * (size_t)cand[min_(j + l, nc - 1)];
-            st.tri_tests += (uint64_t)min_(4, nc - j);
-            if (hit_any4(ray, axes, p)) {
-              occ = true;
-              break;
-            }
-          }
+#if defined(SDPRT_HIT8)
+          occ = group == 8 ? test_groups(ray, cand, nc, std::integral_constant<int, 8>{})
+                           : test_groups(ray, cand, nc, std::integral_constant<int, 4>{});
+#else
+          occ = test_groups(ray, cand, nc, std::integral_constant<int, 4>{});
+#endif
         }
         if (!occ) row[r >> 5] |= 1u << (r & 31);
       }
