@@ -717,3 +717,35 @@ def test_cost_model_sweeps_a_big_ball_over_a_small_slab_and_beams_a_small_moon()
     d.bake_full(default.frame_time(0))
     rep = d.step(default.frame_time(1))
     assert rep.counters["cross_sweeps"] == 0 and rep.counters["rays_traced_cross"] > 0
+
+
+def test_a_cancelled_bake_or_step_leaves_no_state_to_step_from():
+    # the viewer's close cancels a scene's bake on its thread (progress.Cancel): the sweep stops,
+    # and the scene, cut short, bakes afresh the next time instead of stepping from half a state
+    from sdprt.progress import Cancel, cancellable
+
+    x, w = designs.load(7)
+    scene = make_scene(3)
+    token = Cancel()
+    token.cancel()
+    d = DynamicScene(scene, x, w)
+    with cancellable(token), pytest.raises(RuntimeError, match="cancelled"):
+        d.bake_full(0.0)
+    assert d.t is None and token.stopped and all(s.entries == 0 for s in token.stopped)
+    rep = d.step(0.5)  # no state: a full bake
+    assert rep.counters["rays_skipped_clean"] == 0 and d.t == 0.5
+    ref = DynamicScene(scene, x, w)
+    ref.bake_full(0.5)
+    assert np.array_equal(d.bits(), ref.bits())
+    # a step cut short (here by a Ctrl-C in its retrace)
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    d._retrace = interrupted
+    with pytest.raises(KeyboardInterrupt):
+        d.step(1.0)
+    assert d.t is None
+    del d._retrace
+    d.step(1.5)
+    ref.bake_full(1.5)
+    assert np.array_equal(d.bits(), ref.bits())

@@ -10,6 +10,7 @@ import pytest
 import trimesh
 
 from conftest import closed_meshes_moved, soup
+from sdprt import designs
 from sdprt import mesh as M
 from sdprt import visibility as V
 
@@ -265,3 +266,46 @@ def test_a_real_ctrl_c_during_a_polled_sweep_waits_for_the_worker():
         signal.signal(signal.SIGINT, old)
     assert fired.is_set()
     assert sw.nodes_done == len(x)  # every node swept or skipped: run() has returned
+
+
+def test_a_cancel_token_stops_a_bake_running_on_another_thread():
+    # the viewer bakes on a thread of its own and, when its window closes, cancels the bake
+    # through a Cancel token instead of waiting for it
+    import threading
+
+    from sdprt.progress import Cancel, cancellable
+
+    s = trimesh.creation.icosphere(subdivisions=5)
+    x, _ = designs.load(125)  # seconds of work: the cancel comes first
+    make, _, _ = _sphere_sweep(t=125, subdivisions=5)
+    part = make()
+    part.run(0, 50, 2)
+    whole = part.entries * len(x) / 50  # about what a whole bake bins
+    token = Cancel()
+    out = {}
+
+    def work():
+        try:
+            with cancellable(token):
+                V.trace_sweep(s.vertices, s.faces, s.vertex_normals, x, threads=2, progress=False)
+        except RuntimeError as e:
+            out["error"] = e
+
+    th = threading.Thread(target=work)
+    th.start()
+    while not token._running and th.is_alive():  # until the sweep is under way
+        threading.Event().wait(0.001)
+    token.cancel()
+    th.join(60)
+    assert not th.is_alive()
+    assert "cancelled" in str(out.get("error"))
+    (sw,) = token.stopped
+    assert sw.nodes_done == len(x)  # run() has returned
+    assert sw.entries < whole / 4
+    # a sweep begun under a token already cancelled never bins a node; without a token, nothing
+    # changes
+    with cancellable(token), pytest.raises(RuntimeError, match="cancelled"):
+        V.trace_sweep(s.vertices, s.faces, s.vertex_normals, x[:64], progress=False)
+    assert token.stopped[-1].entries == 0
+    bits, _ = V.trace_sweep(s.vertices, s.faces, s.vertex_normals, x[:64], progress=False)
+    assert bits.any()

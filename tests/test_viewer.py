@@ -162,3 +162,36 @@ def test_viewer_plays_pauses_and_scrubs_an_animated_scene(tmp_path):
     # the same camera and light: half an orbit later the moon (and its shadow) is elsewhere
     assert (np.abs(a - b).max(2) > 40).mean() > 0.002
     assert Image.open(shots[2]).size == (320, 240)
+
+
+CLOSE_SCRIPT = textwrap.dedent(r"""
+    import sys, time
+    from sdprt.viewer import Viewer
+
+    v = Viewer(sys.argv[1], size=(320, 240), t=125, use_cache=False, rotation_speed=0.0)
+    assert v.baking
+    t0 = time.perf_counter()
+    v.close()
+    closed = time.perf_counter() - t0
+    assert not v._bake_thread.is_alive(), "the bake still runs"
+    assert v._bake_cancel.stopped, "no sweep was cancelled"
+    print("OK", round(closed, 2), v._bake_cancel.stopped[0].entries)
+""")
+
+
+def test_closing_the_window_mid_bake_stops_the_bake(tmp_path):
+    # A bake of several seconds (40k triangles, t = 125) is still running when the window closes:
+    # close() cancels it at its sweep's next node instead of waiting up to a minute, and the
+    # process exits cleanly (exiting with the worker inside OpenMP code would abort it).
+    _xvfb()
+    import trimesh
+
+    mesh = tmp_path / "ball.ply"
+    trimesh.creation.icosphere(subdivisions=6).export(mesh)
+    script = tmp_path / "close.py"
+    script.write_text(CLOSE_SCRIPT)
+    p = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 640x480x24", sys.executable, str(script), str(mesh)],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "OK" in p.stdout, p.stdout + p.stderr
+    assert "terminate called" not in p.stderr

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .visibility import faces_in_z_order, morton_order, offset_scale, unit_exponent, words_per_vertex
+from .progress import sweep_running
 
 GROUPS = (0, 1)  # the occluders' groups: objects without animation, then the others
 
@@ -193,7 +194,8 @@ class DynamicScene:
         """All nodes of one sweep (host): `bits` of the receivers pos, nrm against `faces`."""
         sw = self._core.Sweep(vertices, faces, pos, nrm, dirs, tmax, offset_scale(pos), 0.0, order, self.threads,
                               mask=mask)
-        s = sw.run(0, len(dirs), self.threads)
+        with sweep_running(sw):  # the viewer's close can stop it
+            s = sw.run(0, len(dirs), self.threads)
         sw.bits(bits, self.threads)
         return s
 
@@ -341,6 +343,7 @@ class DynamicScene:
 
     # -- full bake ---------------------------------------------------------------------------
     def bake_full(self, t: float) -> StepReport:
+        self.t = None  # until the bake is whole: one cut short is not stepped from
         core = self._core
         t0 = time.perf_counter()
         counters = dict.fromkeys(COUNTERS, 0)
@@ -373,6 +376,13 @@ class DynamicScene:
         """Move the state to time t, recomputing only what can have changed."""
         if self.t is None:
             return self.bake_full(t)
+        try:
+            return self._step(t)
+        except BaseException:  # cut short (cancelled, Ctrl-C): no half-updated state is stepped from
+            self.t = None
+            raise
+
+    def _step(self, t: float) -> StepReport:
         core = self._core
         t0 = time.perf_counter()
         counters = dict.fromkeys(COUNTERS, 0)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from contextlib import contextmanager
 
@@ -82,3 +83,62 @@ def run_polled(work, poll, update, cancel, interval: float = 0.1):
     if "error" in out:
         raise out["error"]
     return out["value"]
+
+
+class Cancel:
+    """Stops a bake from another thread (the viewer's window closing while it bakes). The sweeps a
+    thread runs inside `cancellable(token)` register with the token while they run; cancel()
+    cancels them (Sweep.cancel: run() skips the nodes it has not begun and raises "cancelled"),
+    and every sweep that starts afterwards under the token is cancelled before it begins."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._running: list = []
+        self.cancelled = False
+        self.stopped: list = []  # the sweeps that were running or began after cancel()
+
+    def cancel(self) -> None:
+        with self._lock:
+            self.cancelled = True
+            for sweep in self._running:
+                sweep.cancel()
+
+    @contextmanager
+    def running(self, sweep):
+        with self._lock:
+            if self.cancelled:
+                sweep.cancel()
+            self._running.append(sweep)
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._running.remove(sweep)
+                if self.cancelled:
+                    self.stopped.append(sweep)
+
+
+_local = threading.local()
+
+
+@contextmanager
+def cancellable(token: Cancel):
+    """The sweeps this thread runs inside the block can be stopped by token.cancel()."""
+    prev = getattr(_local, "token", None)
+    _local.token = token
+    try:
+        yield token
+    finally:
+        _local.token = prev
+
+
+@contextmanager
+def sweep_running(sweep):
+    """Where a sweep runs (visibility.trace_sweep, dynamic scenes): registers it with this
+    thread's Cancel token, if it has one."""
+    token = getattr(_local, "token", None)
+    if token is None:
+        yield
+        return
+    with token.running(sweep):
+        yield

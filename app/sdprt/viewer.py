@@ -153,6 +153,7 @@ class Viewer:
         self.fps = 0.0
         self._bake_q: queue.Queue = queue.Queue()
         self._bake_thread = None
+        self._bake_cancel = None
         self.bake_started = 0.0
         self.bake_error = None
         self.baking = False
@@ -350,9 +351,14 @@ class Viewer:
             s.anim_t = self.player.time
             self.player.error = None
 
+        from .progress import Cancel, cancellable
+
+        token = self._bake_cancel = Cancel()
+
         def work():
             try:
-                self._bake_q.put(("ok", s.compute_bake(progress=False)))
+                with cancellable(token):
+                    self._bake_q.put(("ok", s.compute_bake(progress=False)))
             except Exception as e:  # shown in the panel; the window stays usable
                 self._bake_q.put(("error", e))
 
@@ -578,6 +584,9 @@ class Viewer:
             self._rec_target.release()
             self._rec_target = None
         if self._bake_thread is not None and self._bake_thread.is_alive():
+            # a bake still running stops at its sweep's next node: the process must not exit with
+            # the worker inside OpenMP code
+            self._bake_cancel.cancel()
             self._bake_thread.join(timeout=60)
         if self.player is not None:
             self.player.close()

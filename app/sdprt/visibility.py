@@ -266,7 +266,7 @@ def trace_sweep(vertices, faces, normals, points, max_distance=math.inf, cell_si
     """Bits of every vertex by the sweep (cuda_ext/include/sdprt/sweep.h): node by node, all rays
     parallel, a 2D grid across each node; the same ray test, hence the same bits, as brute force."""
     from . import _core
-    from .progress import progress_bar, run_polled
+    from .progress import progress_bar, run_polled, sweep_running
 
     t0 = time.perf_counter()
     v32, cell_size, tmax, e2 = tracer_inputs(vertices, cell_size, max_distance)
@@ -279,12 +279,13 @@ def trace_sweep(vertices, faces, normals, points, max_distance=math.inf, cell_si
     n = len(x)
     # all nodes in one call (a call's last node keeps one thread waiting on the other), polled
     # for the progress bar from this thread
-    if progress is False:
-        totals = sweep.run(0, n, int(threads))
-    else:
-        with progress_bar("tracing (sweep)", n, enabled=True) as update:
-            totals = run_polled(lambda: sweep.run(0, n, int(threads)), lambda: sweep.nodes_done, update,
-                                sweep.cancel)
+    with sweep_running(sweep):
+        if progress is False:
+            totals = sweep.run(0, n, int(threads))
+        else:
+            with progress_bar("tracing (sweep)", n, enabled=True) as update:
+                totals = run_polled(lambda: sweep.run(0, n, int(threads)), lambda: sweep.nodes_done, update,
+                                    sweep.cancel)
     bits = np.zeros((len(v32), words_per_vertex(n)), dtype=np.uint32)
     sweep.bits(bits, int(threads))
     t2 = time.perf_counter()

@@ -413,7 +413,7 @@ NB_MODULE(_core, m) {
 
   // which form of the host's hand-vectorized loops this build runs (each has a scalar twin)
 #if defined(__SSE2__)
-  m.attr("simd") = "sse2";
+  m.attr("simd") = has_hit8() ? "sse2+avx2" : "sse2";  // avx2: the sweep's eight-wide tests
 #else
   m.attr("simd") = "none";
 #endif

@@ -624,13 +624,14 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       bin_total += my_bin;
     }
   }
+  // counted whether or not the run is cut short: what a cancelled run binned before it stopped
+  entries_ += entries_total;
+  seconds_bin_ += bin_total;
   if (cancelled_) throw std::runtime_error("sweep: cancelled");
   if (out_of_memory) throw std::runtime_error("sweep: out of memory for a node's 2D grid");
   if (too_many)
     throw std::invalid_argument("sweep: a node's 2D grid would hold 2^32 or more (cell, triangle) entries; "
                                 "use a larger cell_size, or the cpu backend");
-  entries_ += entries_total;
-  seconds_bin_ += bin_total;
   return total;
 }
 

@@ -183,12 +183,15 @@ class Renderer:
         if self.stage is None or self.points is None:
             self._has_bits = False
             return
-        dirs = self.world_directions()
-        obj = np.repeat(np.arange(self.n_objects), np.diff(self._offsets))
-        cos = np.einsum("vi,vki->vk", self.stage.normals, dirs[obj]) > 0
-        from ..visibility import pack_bits
+        from .. import _core
 
-        self._upload_bits(pack_bits(cos))
+        # object by object, packed as they are made: a (vertices, nodes, 3) array of directions
+        # took 7.6 GB and 18 s for 40k vertices at t = 125
+        dirs = self.world_directions()
+        nrm = np.asarray(self.stage.normals, dtype=np.float64)
+        words = [_core.front_words(np.ascontiguousarray(nrm[a:b]), np.ascontiguousarray(dirs[o]))
+                 for o, (a, b) in enumerate(zip(self._offsets[:-1], self._offsets[1:]))]
+        self._upload_bits(np.concatenate(words))
         self._has_bits = False
 
     def set_points(self, points, weights=None):
