@@ -309,3 +309,30 @@ def test_a_cancel_token_stops_a_bake_running_on_another_thread():
     assert token.stopped[-1].entries == 0
     bits, _ = V.trace_sweep(s.vertices, s.faces, s.vertex_normals, x[:64], progress=False)
     assert bits.any()
+
+
+def test_the_four_wide_path_gives_the_eight_wide_paths_bits(tmp_path):
+    # With AVX2 the sweep scans lists and tests triangles eight at a time; SDPRT_NO_AVX2 makes it
+    # take the four-wide SSE2 path a processor without AVX2 takes. Both must give brute's bits.
+    rng = np.random.default_rng(5)
+    m = trimesh.creation.icosphere(subdivisions=3)
+    sv, sf, _ = soup(rng, 300)
+    v = np.concatenate([m.vertices, sv])
+    f = np.concatenate([m.faces, sf + len(m.vertices)])
+    v = v.astype(np.float32).astype(np.float64)
+    n = M.area_weighted_normals(v, f)
+    x, _ = designs.load(21)
+    np.savez(tmp_path / "in.npz", v=v, f=f, n=n, x=x)
+    code = ("import sys, numpy as np; from sdprt import visibility as V, _core; d = np.load(sys.argv[1]); "
+            "b, _ = V.trace_sweep(d['v'], d['f'], d['n'], d['x'], progress=False); "
+            "np.save(sys.argv[2], b); print(_core.has_hit8())")
+    out = {}
+    for flag in ("0", "1"):
+        env = dict(__import__("os").environ, SDPRT_NO_AVX2=flag)
+        p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "in.npz"), str(tmp_path / f"b{flag}.npy")],
+                           env=env, capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr
+        out[flag] = (p.stdout.strip(), np.load(tmp_path / f"b{flag}.npy"))
+    assert out["1"][0] == "False"  # the four-wide path ran
+    ref, _ = brute(v, f, n, x)
+    assert np.array_equal(out["0"][1], ref) and np.array_equal(out["1"][1], ref)

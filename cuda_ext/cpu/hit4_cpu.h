@@ -15,6 +15,8 @@
 #endif
 
 #include <cstdint>
+#include <cstdlib>
+#include <cstring>
 
 namespace sdprt {
 
@@ -162,8 +164,13 @@ __attribute__((target("avx2"))) inline unsigned hit_any8(const RayPre& r, int ax
   }
 }
 
+// SDPRT_NO_AVX2 set (to anything but 0) takes the four-wide path on a processor with AVX2 too:
+// how the tests check that path here.
 inline bool cpu_has_avx2() {
-  static const bool yes = __builtin_cpu_supports("avx2");
+  static const bool yes = [] {
+    const char* off = std::getenv("SDPRT_NO_AVX2");
+    return __builtin_cpu_supports("avx2") && !(off && *off && std::strcmp(off, "0") != 0);
+  }();
   return yes;
 }
 #endif

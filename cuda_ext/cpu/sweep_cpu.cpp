@@ -209,6 +209,63 @@ void boxes(const BoxJob& b) {
 
 }  // namespace
 
+#if defined(SDPRT_HIT8)
+// For compressing eight lanes by a mask: the indices of the set bits, lowest first.
+struct CompressLut {
+  alignas(32) int32_t idx[256][8];
+  constexpr CompressLut() : idx() {
+    for (int m = 0; m < 256; ++m) {
+      int k = 0;
+      for (int j = 0; j < 8; ++j)
+        if ((m >> j) & 1) idx[m][k++] = j;
+    }
+  }
+};
+constexpr CompressLut kCompress{};
+
+// The scan of a ray's list (the loop in run() without max_distance), eight entries at a time with
+// AVX2: the same candidates in the same order, appended to cand from 0; returns how many, at most
+// 64, and leaves e where to go on (e1 once an entry wholly behind the origin is met: as the lists
+// are sorted by the depth key, the rest are too). A step of the scalar loop is ~8 instructions an
+// entry, and a ray reads ~20 entries.
+__attribute__((target("avx2,popcnt"))) int scan_list_avx2(const Entry* L, uint32_t& e, uint32_t e1, uint32_t qbox,
+                                                          uint32_t qdepth, uint32_t* cand) {
+  const __m256i flip = _mm256_set1_epi32(INT32_MIN);  // unsigned order by the signed compare
+  const __m256i qd = _mm256_set1_epi32((int32_t)(qdepth ^ 0x80000000u));
+  const __m256i qb = _mm256_set1_epi32((int32_t)qbox), m20 = _mm256_set1_epi32((int32_t)kBoxMask);
+  const __m256i g = _mm256_set1_epi32((int32_t)kBoxGuards);
+  const __m256i split = _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7);  // an entry is tri, w
+  int nc = 0;
+  while (e + 8 <= e1 && nc <= 56) {
+    const __m256i a = _mm256_permutevar8x32_epi32(_mm256_loadu_si256((const __m256i*)(L + e)), split);
+    const __m256i b = _mm256_permutevar8x32_epi32(_mm256_loadu_si256((const __m256i*)(L + e + 4)), split);
+    const __m256i tris = _mm256_permute2x128_si256(a, b, 0x20), w = _mm256_permute2x128_si256(a, b, 0x31);
+    const __m256i behind = _mm256_cmpgt_epi32(qd, _mm256_xor_si256(w, flip));  // w < qdepth
+    const __m256i in = _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_sub_epi32(qb, _mm256_and_si256(w, m20)), g), g);
+    const unsigned keep = (unsigned)_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_andnot_si256(behind, in)));
+    const __m256i idx = _mm256_load_si256((const __m256i*)kCompress.idx[keep]);
+    _mm256_storeu_si256((__m256i*)(cand + nc), _mm256_permutevar8x32_epi32(tris, idx));
+    nc += __builtin_popcount(keep);
+    if (_mm256_movemask_ps(_mm256_castsi256_ps(behind))) {
+      e = e1;
+      return nc;
+    }
+    e += 8;
+  }
+  for (; e < e1 && nc < 64; ++e) {
+    const Entry en = L[e];
+    const uint32_t tri = (uint32_t)en, w = (uint32_t)(en >> 32);
+    if (w < qdepth) {
+      e = e1;
+      break;
+    }
+    cand[nc] = tri;
+    nc += box_holds(qbox, w);
+  }
+  return nc;
+}
+#endif
+
 // What one thread reuses from node to node.
 struct SweepScratch {
   std::vector<int64_t> front;  // receivers in front of the node
@@ -553,6 +610,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       const int axes = axes_code(f.ray);
 #if defined(SDPRT_HIT8)
       const int group = cpu_has_avx2() ? 8 : 4;
+      const bool scan8 = group == 8 && !bounded;  // scan_list_avx2 has no max_distance test
 #endif
       // The candidates cand[0, nc) of a ray, four or eight at a time (hit4_cpu.h; the last one
       // repeated to fill a group): eight with AVX2 took the bunny's ray phase ~8% below four.
@@ -595,6 +653,10 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         uint32_t e = e0;
         while (!occ && e < e1) {
           int nc = 0;
+#if defined(SDPRT_HIT8)
+          if (scan8) nc = scan_list_avx2(s.entries.data(), e, e1, qbox, qdepth, cand);
+          else
+#endif
           for (; e < e1 && nc < 64; ++e) {
             const Entry en = s.entries[e];
             const uint32_t tri = (uint32_t)en, w = (uint32_t)(en >> 32);
