@@ -339,9 +339,16 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
   // the largest coordinate magnitude, for the part of the padding that follows float precision
   for (float v : verts_) max_coord_ = max_(max_coord_, absf(v));
   for (float v : origins_) max_coord_ = max_(max_coord_, absf(v));
-  // About one mean edge: a ray's cell then holds a few triangles per layer of surface in front
-  // of it; the per-node binning grows as the cells shrink.
-  cell_ = cell > 0 ? cell : (float)mean_edge_length(tri_.data(), n_faces);
+  // The per-node binning grows as the cells shrink (a triangle in ~3.4 cells at one mean edge,
+  // ~2.4 at 1.5), a ray's scan as they grow. Where the lists are scanned eight entries at a time
+  // (AVX2) the balance sits at 1.5 edges: bunny, one thread, 8 interleaved rounds, best run 951 ms
+  // at 1.0, 834 at 1.5, 866 at 2.0; buddha-100k 1578, 1442, 1490. One at a time, at ~1 edge.
+#if defined(SDPRT_HIT8)
+  const double edges = cpu_has_avx2() ? 1.5 : 1.0;
+#else
+  const double edges = 1.0;
+#endif
+  cell_ = cell > 0 ? cell : (float)(edges * mean_edge_length(tri_.data(), n_faces));
   if (!(cell_ > 0) || !std::isfinite(cell_)) cell_ = 1.f;
   // the triangles far side first for each class of nodes (kz, sign of d[kz]): H = sign * p[kz];
   // their corners in the class's permuted coordinates (make_ray's kx, ky, kz), corner-major
