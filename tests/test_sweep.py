@@ -293,7 +293,7 @@ def test_a_cancel_token_stops_a_bake_running_on_another_thread():
 
     th = threading.Thread(target=work)
     th.start()
-    while not token._running and th.is_alive():  # until the sweep is under way
+    while not token.running_sweeps and th.is_alive():  # until the sweep is under way
         threading.Event().wait(0.001)
     token.cancel()
     th.join(60)

@@ -97,6 +97,12 @@ class Cancel:
         self.cancelled = False
         self.stopped: list = []  # the sweeps that were running or began after cancel()
 
+    @property
+    def running_sweeps(self) -> int:
+        """How many sweeps under this token run now."""
+        with self._lock:
+            return len(self._running)
+
     def cancel(self) -> None:
         with self._lock:
             self.cancelled = True

@@ -481,8 +481,8 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         const float* C = depth_corners_.data() + 9 * (size_t)c * nf;
         const float* corner[9];
         for (int j = 0; j < 9; ++j) corner[j] = C + (size_t)j * nf;
-        // pass 1, far side first: each triangle's entry and cells, kept for the scatter, and the
-        // counts of its cells
+        // pass 1, far side first: each triangle's depth key, box and cells, kept for the scatter,
+        // then the counts of its cells
         boxes(BoxJob{corner, depth_ids_.data() + (size_t)c * nf, nf, f.ray.sx, f.ray.sy, f.sign, x0, y0, inv, padc,
                      (int32_t)nx, (int32_t)ny, s.rec.data(), s.rect.data(), bounded ? s.hmin.data() : nullptr,
                      bounded ? s.hmax.data() : nullptr});
