@@ -91,14 +91,6 @@ constexpr uint32_t kBoxGuards = 0x84210u, kBoxMask = 0xFFFFFu;
 inline uint32_t box_lanes(uint32_t a, uint32_t b, uint32_t c, uint32_t d) { return a | b << 5 | c << 10 | d << 15; }
 inline uint32_t box_holds(uint32_t query, uint32_t w) { return ((query - (w & kBoxMask)) & kBoxGuards) == kBoxGuards; }
 
-// A ray of the node: its receiver (processing order), depth key, cell and place in the cell.
-struct Query {
-  int64_t i;
-  float H;
-  uint32_t cell;
-  uint32_t box;  // its lanes with guards (box_holds)
-  uint32_t depth;  // its quantized depth key, as an entry's w would hold it
-};
 
 // A triangle's padded 2D box in cell units (truncating non-negative values is floor, without a
 // libm call) and the cells it covers, for the triangles i < n of one class of nodes, far side
@@ -269,8 +261,6 @@ __attribute__((target("avx2,popcnt"))) int scan_list_avx2(const Entry* L, uint32
 // What one thread reuses from node to node.
 struct SweepScratch {
   std::vector<int64_t> front;  // receivers in front of the node
-  std::vector<Query> queries, sorted;  // their rays, and the same in the order of their cells
-  std::vector<uint32_t> qstart;
   std::vector<TriBox> rec;     // per triangle, far side first: its depth key and box
   std::vector<int32_t> rect;   // and its cells, x0, y0, x1, y1
   std::vector<float> hmin, hmax;  // per triangle (only with max_distance)
@@ -309,7 +299,7 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
     order_.resize(n_recv_);
     for (int64_t r = 0; r < n_recv_; ++r) order_[r] = r;
   }
-  // origins and normals stored in the order the receivers are processed: the queries read them
+  // origins and normals stored in the order the receivers are processed: the rays read them
   // one after another
   origins_.resize(3 * (size_t)n_recv_);
   nrm_.resize(3 * (size_t)n_recv_);
@@ -401,8 +391,6 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       if (s.rec.size() != (size_t)nf || s.front.size() != (size_t)n_recv_ + 1) {
         s.rec.resize(nf);
         s.front.resize(n_recv_ + 1);
-        s.queries.resize(n_recv_ + 1);
-        s.sorted.resize(n_recv_ + 1);
         s.rect.resize(4 * (size_t)nf);
       }
       if (bounded && s.hmin.size() != (size_t)nf) {
@@ -587,33 +575,6 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         }
         continue;
       }
-      // The rays in the order of their cells (a counting sort): the cells' lists are then read
-      // one after another, as the memory streams them, and neighbouring rays share triangles.
-      // A ray outside the grid meets nothing.
-      s.qstart.assign(ncell + 1, 0u);
-      for (int64_t q = 0; q < n_front; ++q) {
-        const int64_t i = s.front[q];
-        const float* op = origins_.data() + 3 * i;
-        float X, Y, H;
-        sweep_project(f, op, X, Y, H);
-        const float fx = (X - x0) * inv, fy = (Y - y0) * inv;
-        Query& qr = s.queries[q];
-        qr.i = i;
-        qr.H = H;
-        if (fx >= 0.f && fy >= 0.f && fx < (float)nx && fy < (float)ny) {
-          qr.cell = (uint32_t)((size_t)(int32_t)fy * nx + (size_t)(int32_t)fx);
-          const uint32_t qx = (uint32_t)(fx * kSub) & 15u, qy = (uint32_t)(fy * kSub) & 15u;
-          qr.box = box_lanes(qx, qy, 15u - qx, 15u - qy) | kBoxGuards;
-          qr.depth = depth_q(H);
-          ++s.qstart[qr.cell + 1];
-        } else {
-          qr.cell = UINT32_MAX;
-          const int64_t r = order_[i];
-          row[r >> 5] |= 1u << (r & 31);
-        }
-      }
-      for (int64_t c = 0; c < ncell; ++c) s.qstart[c + 1] += s.qstart[c];
-      const int64_t n_in = s.qstart[ncell];
       const int axes = axes_code(f.ray);
 #if defined(SDPRT_HIT8)
       const int group = cpu_has_avx2() ? 8 : 4;
@@ -638,19 +599,26 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         }
         return false;
       };
+      // The rays in the receivers' processing order, a Z-order of their positions: neighbours in
+      // space are mostly neighbours in the plane, so consecutive rays read the same or nearby
+      // cells' lists and triangles. Sorted by cell (a counting sort, as they were), the rays took
+      // longer: bunny one thread 774-873 -> 720-790 ms without it, buddha-100k two threads
+      // 678-761 -> 628-679 (4 of 4 rounds each).
       for (int64_t q = 0; q < n_front; ++q) {
-        const Query& qr = s.queries[q];
-        if (qr.cell != UINT32_MAX) s.sorted[s.qstart[qr.cell]++] = qr;
-      }
-      st.cells_visited += (uint64_t)n_in;
-      for (int64_t q = 0; q < n_in; ++q) {
-        const Query& qr = s.sorted[q];
-        const int64_t i = qr.i;
+        const int64_t i = s.front[q];
         const int64_t r = order_[i];
         const float* op = origins_.data() + 3 * i;
-        const float H = qr.H;
-        const uint32_t qbox = qr.box, qdepth = qr.depth;
-        const size_t cell = qr.cell;
+        float X, Y, H;
+        sweep_project(f, op, X, Y, H);
+        const float fx = (X - x0) * inv, fy = (Y - y0) * inv;
+        if (!(fx >= 0.f && fy >= 0.f && fx < (float)nx && fy < (float)ny)) {  // outside: meets nothing
+          row[r >> 5] |= 1u << (r & 31);
+          continue;
+        }
+        ++st.cells_visited;
+        const size_t cell = (size_t)(int32_t)fy * nx + (size_t)(int32_t)fx;
+        const uint32_t qx = (uint32_t)(fx * kSub) & 15u, qy = (uint32_t)(fy * kSub) & 15u;
+        const uint32_t qbox = box_lanes(qx, qy, 15u - qx, 15u - qy) | kBoxGuards, qdepth = depth_q(H);
         const uint32_t e0 = cell ? s.start[cell - 1] : 0u, e1 = s.start[cell];
         const RayPre ray = sweep_ray(f, V3{op[0], op[1], op[2]});
         bool occ = false;
