@@ -27,6 +27,44 @@ inline int axes_code(const RayPre& r) { return 2 * r.kz + (r.kx == (r.kz + 1) % 
 #if defined(__SSE2__)
 namespace detail {
 
+// The test's arithmetic on lanes, once for both widths: V is __m128 or __m256, whose operators
+// (GCC's vector extensions) round and compare as mulps, subps, addps and cmpps do, false on NaN,
+// and a < b ? a : b is minps, that is min_, exactly. col: the nine corner floats of each lane's
+// triangle (lane j of col[i] is p[j][i]); b: the ray's ox, oy, oz, sx, sy, sz, tmax on every lane.
+// Out: the lanes hit, and those on an edge in float (for hit_any to decide). Always inlined, so
+// that it is compiled for its caller's instruction set (hit_any8's AVX2).
+template <class V, class M, int KX, int KY, int KZ>
+__attribute__((always_inline)) inline void woop_lanes(const V* col, const V* b, M* hit_out, M* edge_out) {
+  const V ox = b[0], oy = b[1], oz = b[2], sx = b[3], sy = b[4], sz = b[5], tmax = b[6];
+  const V zero = V{};
+  const V Akz = col[KZ] - oz, Bkz = col[3 + KZ] - oz, Ckz = col[6 + KZ] - oz;
+  const V Ax = (col[KX] - ox) - sx * Akz, Ay = (col[KY] - oy) - sy * Akz;
+  const V Bx = (col[3 + KX] - ox) - sx * Bkz, By = (col[3 + KY] - oy) - sy * Bkz;
+  const V Cx = (col[6 + KX] - ox) - sx * Ckz, Cy = (col[6 + KY] - oy) - sy * Ckz;
+  const V U = Cx * By - Cy * Bx, Vv = Ax * Cy - Ay * Cx, W = Bx * Ay - By * Ax;
+  *edge_out = (U == zero) | (Vv == zero) | (W == zero);
+  const V mn0 = U < Vv ? U : Vv, mn = mn0 < W ? mn0 : W;  // min_(min_(U, V), W)
+  const V mx0 = U > Vv ? U : Vv, mx = mx0 > W ? mx0 : W;  // max_(max_(U, V), W)
+  const M mixed = (mn < zero) & (mx > zero);
+  const V det = (U + Vv) + W;
+  const V T = (U * (sz * Akz) + Vv * (sz * Bkz)) + W * (sz * Ckz);
+  const V far = tmax * det;
+  // det > 0: T > 0 and not T > tmax det; otherwise (det < 0, or NaN as in hit_any's else): T < 0
+  // and not T < tmax det
+  const M pos = det > zero;
+  const M hit = (pos & (T > zero) & ~(T > far)) | (~pos & (T < zero) & ~(T < far));
+  *hit_out = hit & ~(mixed | (det == zero));
+}
+
+// The lanes on an edge in float, decided in double by hit_any (rare).
+inline unsigned decide_edges(unsigned bits, unsigned edge, const RayPre& r, const float* const* p, int n) {
+  if (!edge) return bits;
+  bits &= ~edge;
+  for (int j = 0; j < n; ++j)
+    if ((edge >> j) & 1u) bits |= (unsigned)hit_any(r, p[j]) << j;
+  return bits;
+}
+
 template <int KX, int KY, int KZ>
 inline unsigned hit_any4_axes(const RayPre& r, const float* const p[4]) {
   // the four triangles' nine floats, transposed: lane j of c[i] is p[j][i]
@@ -35,43 +73,12 @@ inline unsigned hit_any4_axes(const RayPre& r, const float* const p[4]) {
   __m128 c4 = _mm_loadu_ps(p[0] + 4), c5 = _mm_loadu_ps(p[1] + 4), c6 = _mm_loadu_ps(p[2] + 4),
          c7 = _mm_loadu_ps(p[3] + 4);
   _MM_TRANSPOSE4_PS(c4, c5, c6, c7);  // b.y, b.z, c.x, c.y
-  const __m128 c8 = _mm_setr_ps(p[0][8], p[1][8], p[2][8], p[3][8]);  // c.z
-  const __m128 col[9] = {c0, c1, c2, c3, c4, c5, c6, c7, c8};
-  const __m128 ox = _mm_set1_ps(r.ox), oy = _mm_set1_ps(r.oy), oz = _mm_set1_ps(r.oz);
-  const __m128 sx = _mm_set1_ps(r.sx), sy = _mm_set1_ps(r.sy), sz = _mm_set1_ps(r.sz);
-  const __m128 Akz = _mm_sub_ps(col[KZ], oz), Bkz = _mm_sub_ps(col[3 + KZ], oz), Ckz = _mm_sub_ps(col[6 + KZ], oz);
-  const __m128 Ax = _mm_sub_ps(_mm_sub_ps(col[KX], ox), _mm_mul_ps(sx, Akz));
-  const __m128 Ay = _mm_sub_ps(_mm_sub_ps(col[KY], oy), _mm_mul_ps(sy, Akz));
-  const __m128 Bx = _mm_sub_ps(_mm_sub_ps(col[3 + KX], ox), _mm_mul_ps(sx, Bkz));
-  const __m128 By = _mm_sub_ps(_mm_sub_ps(col[3 + KY], oy), _mm_mul_ps(sy, Bkz));
-  const __m128 Cx = _mm_sub_ps(_mm_sub_ps(col[6 + KX], ox), _mm_mul_ps(sx, Ckz));
-  const __m128 Cy = _mm_sub_ps(_mm_sub_ps(col[6 + KY], oy), _mm_mul_ps(sy, Ckz));
-  const __m128 U = _mm_sub_ps(_mm_mul_ps(Cx, By), _mm_mul_ps(Cy, Bx));
-  const __m128 V = _mm_sub_ps(_mm_mul_ps(Ax, Cy), _mm_mul_ps(Ay, Cx));
-  const __m128 W = _mm_sub_ps(_mm_mul_ps(Bx, Ay), _mm_mul_ps(By, Ax));
-  const __m128 zero = _mm_setzero_ps();
-  const __m128 on_edge = _mm_or_ps(_mm_or_ps(_mm_cmpeq_ps(U, zero), _mm_cmpeq_ps(V, zero)), _mm_cmpeq_ps(W, zero));
-  const __m128 mixed = _mm_and_ps(_mm_cmplt_ps(_mm_min_ps(_mm_min_ps(U, V), W), zero),
-                                  _mm_cmpgt_ps(_mm_max_ps(_mm_max_ps(U, V), W), zero));
-  const __m128 det = _mm_add_ps(_mm_add_ps(U, V), W);
-  const __m128 T = _mm_add_ps(_mm_add_ps(_mm_mul_ps(U, _mm_mul_ps(sz, Akz)), _mm_mul_ps(V, _mm_mul_ps(sz, Bkz))),
-                              _mm_mul_ps(W, _mm_mul_ps(sz, Ckz)));
-  const __m128 far = _mm_mul_ps(_mm_set1_ps(r.tmax), det);
-  // det > 0: T > 0 and not T > tmax det; otherwise (det < 0, or NaN as in hit_any's else): T < 0
-  // and not T < tmax det
-  const __m128 pos = _mm_cmpgt_ps(det, zero);
-  const __m128 hit_pos = _mm_andnot_ps(_mm_cmpgt_ps(T, far), _mm_cmpgt_ps(T, zero));
-  const __m128 hit_neg = _mm_andnot_ps(_mm_cmplt_ps(T, far), _mm_cmplt_ps(T, zero));
-  __m128 hit = _mm_or_ps(_mm_and_ps(pos, hit_pos), _mm_andnot_ps(pos, hit_neg));
-  hit = _mm_andnot_ps(_mm_or_ps(mixed, _mm_cmpeq_ps(det, zero)), hit);
-  unsigned bits = (unsigned)_mm_movemask_ps(hit);
-  unsigned edge = (unsigned)_mm_movemask_ps(on_edge);
-  if (edge) {  // rare: decided in double by hit_any
-    bits &= ~edge;
-    for (int j = 0; j < 4; ++j)
-      if ((edge >> j) & 1u) bits |= (unsigned)hit_any(r, p[j]) << j;
-  }
-  return bits;
+  const __m128 col[9] = {c0, c1, c2, c3, c4, c5, c6, c7, _mm_setr_ps(p[0][8], p[1][8], p[2][8], p[3][8])};
+  const __m128 b[7] = {_mm_set1_ps(r.ox), _mm_set1_ps(r.oy), _mm_set1_ps(r.oz), _mm_set1_ps(r.sx),
+                       _mm_set1_ps(r.sy), _mm_set1_ps(r.sz), _mm_set1_ps(r.tmax)};
+  __v4si hit, edge;
+  woop_lanes<__m128, __v4si, KX, KY, KZ>(col, b, &hit, &edge);
+  return decide_edges((unsigned)_mm_movemask_ps((__m128)hit), (unsigned)_mm_movemask_ps((__m128)edge), r, p, 4);
 }
 
 }  // namespace detail
@@ -92,8 +99,8 @@ inline unsigned hit_any4(const RayPre& r, int axes, const float* const p[4]) {
 #define SDPRT_HIT8 1
 namespace detail {
 
-// Eight at a time with AVX2 (where the processor has it, cpu_has_avx2): the same operations as
-// hit_any4_axes, eight lanes wide (_CMP_*_OQ compare as cmpps does, false on NaN).
+// Eight at a time with AVX2 (where the processor has it, cpu_has_avx2): hit_any4_axes's
+// arithmetic (woop_lanes) on eight lanes.
 template <int KX, int KY, int KZ>
 __attribute__((target("avx2"))) inline unsigned hit_any8_axes(const RayPre& r, const float* const p[8]) {
   __m256 t0 = _mm256_loadu_ps(p[0]), t1 = _mm256_loadu_ps(p[1]), t2 = _mm256_loadu_ps(p[2]), t3 = _mm256_loadu_ps(p[3]);
@@ -113,41 +120,11 @@ __attribute__((target("avx2"))) inline unsigned hit_any8_axes(const RayPre& r, c
       _mm256_permute2f128_ps(v0, v4, 0x31), _mm256_permute2f128_ps(v1, v5, 0x31),
       _mm256_permute2f128_ps(v2, v6, 0x31), _mm256_permute2f128_ps(v3, v7, 0x31),
       _mm256_setr_ps(p[0][8], p[1][8], p[2][8], p[3][8], p[4][8], p[5][8], p[6][8], p[7][8])};
-  const __m256 ox = _mm256_set1_ps(r.ox), oy = _mm256_set1_ps(r.oy), oz = _mm256_set1_ps(r.oz);
-  const __m256 sx = _mm256_set1_ps(r.sx), sy = _mm256_set1_ps(r.sy), sz = _mm256_set1_ps(r.sz);
-  const __m256 Akz = _mm256_sub_ps(col[KZ], oz), Bkz = _mm256_sub_ps(col[3 + KZ], oz), Ckz = _mm256_sub_ps(col[6 + KZ], oz);
-  const __m256 Ax = _mm256_sub_ps(_mm256_sub_ps(col[KX], ox), _mm256_mul_ps(sx, Akz));
-  const __m256 Ay = _mm256_sub_ps(_mm256_sub_ps(col[KY], oy), _mm256_mul_ps(sy, Akz));
-  const __m256 Bx = _mm256_sub_ps(_mm256_sub_ps(col[3 + KX], ox), _mm256_mul_ps(sx, Bkz));
-  const __m256 By = _mm256_sub_ps(_mm256_sub_ps(col[3 + KY], oy), _mm256_mul_ps(sy, Bkz));
-  const __m256 Cx = _mm256_sub_ps(_mm256_sub_ps(col[6 + KX], ox), _mm256_mul_ps(sx, Ckz));
-  const __m256 Cy = _mm256_sub_ps(_mm256_sub_ps(col[6 + KY], oy), _mm256_mul_ps(sy, Ckz));
-  const __m256 U = _mm256_sub_ps(_mm256_mul_ps(Cx, By), _mm256_mul_ps(Cy, Bx));
-  const __m256 V = _mm256_sub_ps(_mm256_mul_ps(Ax, Cy), _mm256_mul_ps(Ay, Cx));
-  const __m256 W = _mm256_sub_ps(_mm256_mul_ps(Bx, Ay), _mm256_mul_ps(By, Ax));
-  const __m256 zero = _mm256_setzero_ps();
-  const __m256 on_edge = _mm256_or_ps(_mm256_or_ps(_mm256_cmp_ps(U, zero, _CMP_EQ_OQ), _mm256_cmp_ps(V, zero, _CMP_EQ_OQ)),
-                                      _mm256_cmp_ps(W, zero, _CMP_EQ_OQ));
-  const __m256 mixed = _mm256_and_ps(_mm256_cmp_ps(_mm256_min_ps(_mm256_min_ps(U, V), W), zero, _CMP_LT_OQ),
-                                     _mm256_cmp_ps(_mm256_max_ps(_mm256_max_ps(U, V), W), zero, _CMP_GT_OQ));
-  const __m256 det = _mm256_add_ps(_mm256_add_ps(U, V), W);
-  const __m256 T = _mm256_add_ps(
-      _mm256_add_ps(_mm256_mul_ps(U, _mm256_mul_ps(sz, Akz)), _mm256_mul_ps(V, _mm256_mul_ps(sz, Bkz))),
-      _mm256_mul_ps(W, _mm256_mul_ps(sz, Ckz)));
-  const __m256 far = _mm256_mul_ps(_mm256_set1_ps(r.tmax), det);
-  const __m256 pos = _mm256_cmp_ps(det, zero, _CMP_GT_OQ);
-  const __m256 hit_pos = _mm256_andnot_ps(_mm256_cmp_ps(T, far, _CMP_GT_OQ), _mm256_cmp_ps(T, zero, _CMP_GT_OQ));
-  const __m256 hit_neg = _mm256_andnot_ps(_mm256_cmp_ps(T, far, _CMP_LT_OQ), _mm256_cmp_ps(T, zero, _CMP_LT_OQ));
-  __m256 hit = _mm256_or_ps(_mm256_and_ps(pos, hit_pos), _mm256_andnot_ps(pos, hit_neg));
-  hit = _mm256_andnot_ps(_mm256_or_ps(mixed, _mm256_cmp_ps(det, zero, _CMP_EQ_OQ)), hit);
-  unsigned bits = (unsigned)_mm256_movemask_ps(hit);
-  const unsigned edge = (unsigned)_mm256_movemask_ps(on_edge);
-  if (edge) {
-    bits &= ~edge;
-    for (int j = 0; j < 8; ++j)
-      if ((edge >> j) & 1u) bits |= (unsigned)hit_any(r, p[j]) << j;
-  }
-  return bits;
+  const __m256 b[7] = {_mm256_set1_ps(r.ox), _mm256_set1_ps(r.oy), _mm256_set1_ps(r.oz), _mm256_set1_ps(r.sx),
+                       _mm256_set1_ps(r.sy), _mm256_set1_ps(r.sz), _mm256_set1_ps(r.tmax)};
+  __v8si hit, edge;
+  woop_lanes<__m256, __v8si, KX, KY, KZ>(col, b, &hit, &edge);
+  return decide_edges((unsigned)_mm256_movemask_ps((__m256)hit), (unsigned)_mm256_movemask_ps((__m256)edge), r, p, 8);
 }
 
 }  // namespace detail
