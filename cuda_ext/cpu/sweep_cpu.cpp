@@ -215,11 +215,12 @@ struct CompressLut {
 };
 constexpr CompressLut kCompress{};
 
-// The scan of a ray's list (the loop in run() without max_distance), eight entries at a time with
-// AVX2: the same candidates in the same order, appended to cand from 0; returns how many, at most
-// 64, and leaves e where to go on (e1 once an entry wholly behind the origin is met: as the lists
-// are sorted by the depth key, the rest are too). A step of the scalar loop is ~8 instructions an
-// entry, and a ray reads ~20 entries.
+// The scan of a ray's list (the loop in run()), eight entries at a time with AVX2 and without
+// max_distance: the same candidates in the same order, appended to cand from 0; returns how many
+// (at most 64, leaving room for a block) and leaves e at the first entry not read: e1 once an
+// entry wholly behind the origin is met (the lists are sorted by the depth key, so the rest are
+// too), else where fewer than eight remain or cand is full, for run()'s loop to go on from. A step
+// of that loop is ~8 instructions an entry, and a ray reads ~20 entries.
 __attribute__((target("avx2,popcnt"))) int scan_list_avx2(const Entry* L, uint32_t& e, uint32_t e1, uint32_t qbox,
                                                           uint32_t qdepth, uint32_t* cand) {
   const __m256i flip = _mm256_set1_epi32(INT32_MIN);  // unsigned order by the signed compare
@@ -243,16 +244,6 @@ __attribute__((target("avx2,popcnt"))) int scan_list_avx2(const Entry* L, uint32
       return nc;
     }
     e += 8;
-  }
-  for (; e < e1 && nc < 64; ++e) {
-    const Entry en = L[e];
-    const uint32_t tri = (uint32_t)en, w = (uint32_t)(en >> 32);
-    if (w < qdepth) {
-      e = e1;
-      break;
-    }
-    cand[nc] = tri;
-    nc += box_holds(qbox, w);
   }
   return nc;
 }
@@ -629,8 +620,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         while (!occ && e < e1) {
           int nc = 0;
 #if defined(SDPRT_HIT8)
-          if (scan8) nc = scan_list_avx2(s.entries.data(), e, e1, qbox, qdepth, cand);
-          else
+          if (scan8) nc = scan_list_avx2(s.entries.data(), e, e1, qbox, qdepth, cand);  // then the rest here
 #endif
           for (; e < e1 && nc < 64; ++e) {
             const Entry en = s.entries[e];
