@@ -138,9 +138,13 @@ def test_max_distance_ignores_occluders_beyond_it(ctx, t21):
     far = gl_result(ctx, v, f, n, p, w, receivers=[centre], max_distance=1.6)
     vis = unpack_bits(far.bits, len(p))[0]
     up = p[:, 1]
-    with np.errstate(divide="ignore"):
-        dist = np.where(up > 0, 1.0 / up, np.inf)  # distance to the plate's plane along each node
-    lateral = np.abs(p[:, [0, 2]] * dist[:, None]).max(1)
+    # distance to the plate's plane along each node, and how far from the axis it meets the plane
+    # (infinite for the nodes that point away from it)
+    dist = np.full(len(p), np.inf)
+    lateral = np.full(len(p), np.inf)
+    ahead = up > 0
+    dist[ahead] = 1.0 / up[ahead]
+    lateral[ahead] = np.abs(p[ahead][:, [0, 2]] * dist[ahead, None]).max(1)
     # Away from the texel-sized borders (the distance bound and the plate's edge) the answer is exact.
     hit = (dist < 1.6 * 0.97) & (lateral < 2.0 * 0.97)
     miss = (up > 0) & ((dist > 1.6 * 1.03) | (lateral > 2.0 * 1.03))
