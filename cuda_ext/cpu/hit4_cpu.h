@@ -30,13 +30,14 @@ namespace detail {
 // The test's arithmetic on lanes, once for both widths: V is __m128 or __m256, whose operators
 // (GCC's vector extensions) round and compare as mulps, subps, addps and cmpps do, false on NaN,
 // and a < b ? a : b is minps, that is min_, exactly. col: the nine corner floats of each lane's
-// triangle (lane j of col[i] is p[j][i]); b: the ray's ox, oy, oz, sx, sy, sz, tmax on every lane.
-// Out: the lanes hit, and those on an edge in float (for hit_any to decide). Always inlined, so
-// that it is compiled for its caller's instruction set (hit_any8's AVX2).
+// triangle (lane j of col[i] is p[j][i]); r: the ray, its floats put on every lane (as x - 0, which
+// is x exactly, -0 included). Out: the lanes hit, and those on an edge in float (for hit_any to
+// decide). Always inlined, so that it is compiled for its caller's instruction set (hit_any8's AVX2).
 template <class V, class M, int KX, int KY, int KZ>
-__attribute__((always_inline)) inline void woop_lanes(const V* col, const V* b, M* hit_out, M* edge_out) {
-  const V ox = b[0], oy = b[1], oz = b[2], sx = b[3], sy = b[4], sz = b[5], tmax = b[6];
+__attribute__((always_inline)) inline void woop_lanes(const V* col, const RayPre& r, M* hit_out, M* edge_out) {
   const V zero = V{};
+  const V ox = r.ox - zero, oy = r.oy - zero, oz = r.oz - zero, sx = r.sx - zero, sy = r.sy - zero;
+  const V sz = r.sz - zero, tmax = r.tmax - zero;
   const V Akz = col[KZ] - oz, Bkz = col[3 + KZ] - oz, Ckz = col[6 + KZ] - oz;
   const V Ax = (col[KX] - ox) - sx * Akz, Ay = (col[KY] - oy) - sy * Akz;
   const V Bx = (col[3 + KX] - ox) - sx * Bkz, By = (col[3 + KY] - oy) - sy * Bkz;
@@ -74,10 +75,8 @@ inline unsigned hit_any4_axes(const RayPre& r, const float* const p[4]) {
          c7 = _mm_loadu_ps(p[3] + 4);
   _MM_TRANSPOSE4_PS(c4, c5, c6, c7);  // b.y, b.z, c.x, c.y
   const __m128 col[9] = {c0, c1, c2, c3, c4, c5, c6, c7, _mm_setr_ps(p[0][8], p[1][8], p[2][8], p[3][8])};
-  const __m128 b[7] = {_mm_set1_ps(r.ox), _mm_set1_ps(r.oy), _mm_set1_ps(r.oz), _mm_set1_ps(r.sx),
-                       _mm_set1_ps(r.sy), _mm_set1_ps(r.sz), _mm_set1_ps(r.tmax)};
   __v4si hit, edge;
-  woop_lanes<__m128, __v4si, KX, KY, KZ>(col, b, &hit, &edge);
+  woop_lanes<__m128, __v4si, KX, KY, KZ>(col, r, &hit, &edge);
   return decide_edges((unsigned)_mm_movemask_ps((__m128)hit), (unsigned)_mm_movemask_ps((__m128)edge), r, p, 4);
 }
 
@@ -120,10 +119,8 @@ __attribute__((target("avx2"))) inline unsigned hit_any8_axes(const RayPre& r, c
       _mm256_permute2f128_ps(v0, v4, 0x31), _mm256_permute2f128_ps(v1, v5, 0x31),
       _mm256_permute2f128_ps(v2, v6, 0x31), _mm256_permute2f128_ps(v3, v7, 0x31),
       _mm256_setr_ps(p[0][8], p[1][8], p[2][8], p[3][8], p[4][8], p[5][8], p[6][8], p[7][8])};
-  const __m256 b[7] = {_mm256_set1_ps(r.ox), _mm256_set1_ps(r.oy), _mm256_set1_ps(r.oz), _mm256_set1_ps(r.sx),
-                       _mm256_set1_ps(r.sy), _mm256_set1_ps(r.sz), _mm256_set1_ps(r.tmax)};
   __v8si hit, edge;
-  woop_lanes<__m256, __v8si, KX, KY, KZ>(col, b, &hit, &edge);
+  woop_lanes<__m256, __v8si, KX, KY, KZ>(col, r, &hit, &edge);
   return decide_edges((unsigned)_mm256_movemask_ps((__m256)hit), (unsigned)_mm256_movemask_ps((__m256)edge), r, p, 8);
 }
 
