@@ -249,6 +249,85 @@ __attribute__((target("avx2,popcnt"))) int scan_list_avx2(const Entry* L, uint32
 }
 #endif
 
+namespace {
+
+constexpr size_t kBoxVerts = 32;
+
+// A node's 2D bounds and depth range over every vertex, from the boxes of 32 vertices: the
+// projection is linear and its float ops round monotonically, so a box's corner values bound its
+// vertices' sweep_project exactly (a box is ~40x cheaper to project than its vertices).
+void box_bounds(const SweepFrame& f, const std::vector<float>& boxes, float& xlo, float& xhi, float& ylo, float& yhi,
+                float& hlo, float& hhi) {
+  const int kx = f.ray.kx, ky = f.ray.ky, kz = f.ray.kz;
+  for (size_t b = 0; b < boxes.size(); b += 6) {
+    const float* lo = boxes.data() + b;
+    const float* hi = lo + 3;
+    const float xa = f.ray.sx * lo[kz], xb = f.ray.sx * hi[kz];
+    const float ya = f.ray.sy * lo[kz], yb = f.ray.sy * hi[kz];
+    xlo = min_(xlo, lo[kx] - max_(xa, xb));
+    xhi = max_(xhi, hi[kx] - min_(xa, xb));
+    ylo = min_(ylo, lo[ky] - max_(ya, yb));
+    yhi = max_(yhi, hi[ky] - min_(ya, yb));
+    const float ha = f.sign * lo[kz], hb = f.sign * hi[kz];
+    hlo = min_(hlo, min_(ha, hb));
+    hhi = max_(hhi, max_(ha, hb));
+  }
+}
+
+#if defined(SDPRT_HIT8)
+// The receivers i < n in front of node d (in_front's products and sums, four at a time: the same
+// doubles), listed in out (room for n + 3); returns how many.
+__attribute__((target("avx2,popcnt"))) int64_t front_list_avx2(const double* nrm, int64_t n, const double* d,
+                                                               int64_t* out) {
+  static constexpr struct Lut {
+    alignas(32) int64_t idx[16][4];
+    constexpr Lut() : idx() {
+      for (int m = 0; m < 16; ++m) {
+        int k = 0;
+        for (int j = 0; j < 4; ++j)
+          if ((m >> j) & 1) idx[m][k++] = j;
+      }
+    }
+  } lut{};
+  const double* nx = nrm;
+  const double* ny = nrm + n;
+  const double* nz = nrm + 2 * n;
+  const __m256d d0 = _mm256_set1_pd(d[0]), d1 = _mm256_set1_pd(d[1]), d2 = _mm256_set1_pd(d[2]);
+  int64_t c = 0, i = 0;
+  for (; i + 4 <= n; i += 4) {
+    const __m256d a = _mm256_mul_pd(_mm256_loadu_pd(nx + i), d0);
+    const __m256d b = _mm256_mul_pd(_mm256_loadu_pd(ny + i), d1);
+    const __m256d e = _mm256_mul_pd(_mm256_loadu_pd(nz + i), d2);
+    const __m256d sum = _mm256_add_pd(_mm256_add_pd(a, b), e);
+    const unsigned m = (unsigned)_mm256_movemask_pd(_mm256_cmp_pd(sum, _mm256_setzero_pd(), _CMP_GT_OQ));
+    const __m256i idx = _mm256_add_epi64(_mm256_set1_epi64x(i), _mm256_load_si256((const __m256i*)lut.idx[m]));
+    _mm256_storeu_si256((__m256i*)(out + c), idx);
+    c += __builtin_popcount(m);
+  }
+  for (; i < n; ++i) {
+    const double ni[3] = {nx[i], ny[i], nz[i]};
+    out[c] = i;
+    c += in_front(ni, d);
+  }
+  return c;
+}
+#endif
+
+int64_t front_list(const double* nrm, int64_t n, const double* d, int64_t* out) {
+#if defined(SDPRT_HIT8)
+  if (cpu_has_avx2()) return front_list_avx2(nrm, n, d, out);
+#endif
+  int64_t c = 0;
+  for (int64_t i = 0; i < n; ++i) {
+    const double ni[3] = {nrm[i], nrm[n + i], nrm[2 * n + i]};
+    out[c] = i;  // listed without branching on each
+    c += in_front(ni, d);
+  }
+  return c;
+}
+
+}  // namespace
+
 // What one thread reuses from node to node.
 struct SweepScratch {
   std::vector<int64_t> front;  // receivers in front of the node
@@ -301,7 +380,7 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
     origins_[3 * i] = o.x;
     origins_[3 * i + 1] = o.y;
     origins_[3 * i + 2] = o.z;
-    for (int a = 0; a < 3; ++a) nrm_[3 * i + a] = in.nrm[3 * r + a];
+    for (int a = 0; a < 3; ++a) nrm_[(size_t)a * n_recv_ + i] = in.nrm[3 * r + a];
   }
   dirs_.assign(in.dirs, in.dirs + 3 * n_dirs_);
   row_words_ = (n_recv_ + 31) / 32;
@@ -316,6 +395,16 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
       for (int64_t i = 0; i < n_recv_; ++i)
         row[i >> 5] |= (uint32_t)get_bit(in.mask + (size_t)order_[i] * W, k) << (i & 31);
     }
+  }
+  vert_boxes_.clear();
+  for (size_t v0 = 0; v0 < verts_.size() / 3; v0 += kBoxVerts) {
+    float lo[3] = {INFINITY, INFINITY, INFINITY}, hi[3] = {-INFINITY, -INFINITY, -INFINITY};
+    for (size_t v = v0; v < min_(v0 + kBoxVerts, verts_.size() / 3); ++v)
+      for (int a = 0; a < 3; ++a) {
+        lo[a] = min_(lo[a], verts_[3 * v + a]);
+        hi[a] = max_(hi[a], verts_[3 * v + a]);
+      }
+    vert_boxes_.insert(vert_boxes_.end(), {lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]});
   }
   // the largest coordinate magnitude, for the part of the padding that follows float precision
   for (float v : verts_) max_coord_ = max_(max_coord_, absf(v));
@@ -333,8 +422,8 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
   if (!(cell_ > 0) || !std::isfinite(cell_)) cell_ = 1.f;
   // the triangles far side first for each class of nodes (kz, sign of d[kz]): H = sign * p[kz];
   // their corners in the class's permuted coordinates (make_ray's kx, ky, kz), corner-major
-  depth_corners_.resize(54 * (size_t)n_faces);
-  depth_ids_.resize(6 * (size_t)n_faces);
+  depth_corners_.reset(new float[54 * (size_t)n_faces]);
+  depth_ids_.reset(new int32_t[6 * (size_t)n_faces]);
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int c = 0; c < 6; ++c) {
     const int kz = c >> 1;
@@ -349,8 +438,8 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
     }
     std::vector<int32_t> o(n_faces);
     order_descending(key.data(), n_faces, o.data());
-    int32_t* ids = depth_ids_.data() + (size_t)c * n_faces;
-    float* C = depth_corners_.data() + 9 * (size_t)c * n_faces;
+    int32_t* ids = depth_ids_.get() + (size_t)c * n_faces;
+    float* C = depth_corners_.get() + 9 * (size_t)c * n_faces;
     for (int64_t i = 0; i < n_faces; ++i) {
       const int32_t t = o[i];
       ids[i] = t;
@@ -362,7 +451,7 @@ HostSweep::HostSweep(const float* vertices, int64_t n_vertices, const int32_t* f
 
 TraceStats HostSweep::run(int k0, int k1, int threads) {
   if (k0 < 0 || k1 > n_dirs_ || k0 > k1) throw std::invalid_argument("node range out of bounds");
-  const int64_t nv = (int64_t)verts_.size() / 3, nf = (int64_t)faces_.size() / 3;
+  const int64_t nf = (int64_t)faces_.size() / 3;
   const bool bounded = tmax_ < INFINITY;
   const float M = max_coord_;
   TraceStats total;
@@ -379,9 +468,9 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
     SweepScratch& s = *scratch_[omp_get_thread_num()];
     bool ready = true;
     try {
-      if (s.rec.size() != (size_t)nf || s.front.size() != (size_t)n_recv_ + 1) {
+      if (s.rec.size() != (size_t)nf || s.front.size() != (size_t)n_recv_ + 4) {
         s.rec.resize(nf);
-        s.front.resize(n_recv_ + 1);
+        s.front.resize(n_recv_ + 4);
         s.rect.resize(4 * (size_t)nf);
       }
       if (bounded && s.hmin.size() != (size_t)nf) {
@@ -410,16 +499,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       uint32_t* row = rows_.data() + (size_t)k * row_words_;
       std::fill(row, row + row_words_, 0u);
       float xlo = INFINITY, xhi = -INFINITY, ylo = INFINITY, yhi = -INFINITY, hlo = INFINITY, hhi = -INFINITY;
-      for (int64_t v = 0; v < nv; ++v) {
-        float X, Y, H;
-        sweep_project(f, verts_.data() + 3 * v, X, Y, H);
-        xlo = min_(xlo, X);
-        xhi = max_(xhi, X);
-        ylo = min_(ylo, Y);
-        yhi = max_(yhi, Y);
-        hlo = min_(hlo, H);
-        hhi = max_(hhi, H);
-      }
+      box_bounds(f, vert_boxes_, xlo, xhi, ylo, yhi, hlo, hhi);
       DepthQ depth_q;
       if (hhi > hlo) {
         depth_q.lo = hlo;
@@ -457,12 +537,12 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         // The scatter takes the triangles far side first: every node of one (kz, sign) class has
         // the same depth keys, so one order per class, sorted once, leaves each cell's list sorted.
         const int c = depth_class(f);
-        const float* C = depth_corners_.data() + 9 * (size_t)c * nf;
+        const float* C = depth_corners_.get() + 9 * (size_t)c * nf;
         const float* corner[9];
         for (int j = 0; j < 9; ++j) corner[j] = C + (size_t)j * nf;
         // pass 1, far side first: each triangle's depth key, box and cells, kept for the scatter,
         // then the counts of its cells
-        boxes(BoxJob{corner, depth_ids_.data() + (size_t)c * nf, nf, f.ray.sx, f.ray.sy, f.sign, x0, y0, inv, padc,
+        boxes(BoxJob{corner, depth_ids_.get() + (size_t)c * nf, nf, f.ray.sx, f.ray.sy, f.sign, x0, y0, inv, padc,
                      (int32_t)nx, (int32_t)ny, s.rec.data(), s.rect.data(), bounded ? s.hmin.data() : nullptr,
                      bounded ? s.hmax.data() : nullptr});
         uint32_t* cnt = s.start.data() + 1;  // cell c's count in start[c + 1]
@@ -541,12 +621,9 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
 
       // the receivers this node is in front of (and the mask lets through), listed without
       // branching on each
-      int64_t n_front = 0;
-      for (int64_t i = 0; i < n_recv_; ++i) {
-        s.front[n_front] = i;
-        n_front += in_front(nrm_.data() + 3 * i, dk);
-      }
-      st.rays_skipped_hemisphere += (uint64_t)(n_recv_ - n_front);
+      const int64_t n_front_all = front_list(nrm_.data(), n_recv_, dk, s.front.data());
+      int64_t n_front = n_front_all;
+      st.rays_skipped_hemisphere += (uint64_t)(n_recv_ - n_front_all);
       if (!mask_rows_.empty()) {
         const uint32_t* mrow = mask_rows_.data() + (size_t)k * row_words_;
         int64_t kept = 0;

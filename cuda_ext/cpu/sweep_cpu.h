@@ -44,13 +44,15 @@ class HostSweep {
   std::vector<int32_t> faces_;
   std::vector<float> tri_;      // F x 9: the corners, as every backend stores them
   std::vector<float> origins_;  // R x 3: the offset ray origins, in processing order (order_)
-  std::vector<double> nrm_;     // R x 3, in processing order
+  std::vector<double> nrm_;     // 3 x R (x's, then y's, then z's), in processing order
+  // boxes of 32 vertices at a time (lo xyz, hi xyz): a node's 2D bounds come from projecting these
+  std::vector<float> vert_boxes_;
   std::vector<double> dirs_;
   std::vector<int64_t> order_;
   // per class of nodes (kz, sign of d[kz]), the triangles far side first: their ids (6 x F) and
   // corners in the class's permuted coordinates, corner-major (6 x 9 x F)
-  std::vector<int32_t> depth_ids_;
-  std::vector<float> depth_corners_;
+  std::unique_ptr<int32_t[]> depth_ids_;
+  std::unique_ptr<float[]> depth_corners_;
   int n_dirs_ = 0;
   int64_t n_recv_ = 0;
   float tmax_ = INFINITY;
