@@ -255,7 +255,7 @@ constexpr size_t kBoxVerts = 32;
 
 // A node's 2D bounds and depth range over every vertex, from the boxes of 32 vertices: the
 // projection is linear and its float ops round monotonically, so a box's corner values bound its
-// vertices' sweep_project exactly (a box is ~40x cheaper to project than its vertices).
+// vertices' sweep_project exactly, at a 32nd of the projections.
 void box_bounds(const SweepFrame& f, const std::vector<float>& boxes, float& xlo, float& xhi, float& ylo, float& yhi,
                 float& hlo, float& hhi) {
   const int kx = f.ray.kx, ky = f.ray.ky, kz = f.ray.kz;
