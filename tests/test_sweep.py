@@ -323,9 +323,17 @@ def test_the_four_wide_path_gives_the_eight_wide_paths_bits(tmp_path):
     n = M.area_weighted_normals(v, f)
     x, _ = designs.load(21)
     np.savez(tmp_path / "in.npz", v=v, f=f, n=n, x=x)
+    # And on one grid (a given cell size) both paths gather the same candidates: scan_list_avx2,
+    # its masked last block included, lists exactly what the scalar loop would. On the convex
+    # sphere alone every ray is open, so both test every candidate and count the same tests (a
+    # blocked ray stops at its first hit group, of four or eight).
+    nv = len(m.vertices)
     code = ("import sys, numpy as np; from sdprt import visibility as V, _core; d = np.load(sys.argv[1]); "
             "b, _ = V.trace_sweep(d['v'], d['f'], d['n'], d['x'], progress=False); "
-            "np.save(sys.argv[2], b); print(_core.has_hit8())")
+            f"sv, sf = d['v'][:{nv}], d['f'][:{len(m.faces)}]; "
+            "sb, st = V.trace_sweep(sv, sf, d['n'][:len(sv)], d['x'], cell_size=0.15, progress=False); "
+            "open_ = int(np.unpackbits(sb.view(np.uint8)).sum()); "
+            "np.save(sys.argv[2], b); print(_core.has_hit8(), st['triangle_tests'], open_ == st['rays_traced'])")
     out = {}
     for flag in ("0", "1"):
         env = dict(__import__("os").environ, SDPRT_NO_AVX2=flag)
@@ -333,6 +341,8 @@ def test_the_four_wide_path_gives_the_eight_wide_paths_bits(tmp_path):
                            env=env, capture_output=True, text=True, timeout=300)
         assert p.returncode == 0, p.stderr
         out[flag] = (p.stdout.strip(), np.load(tmp_path / f"b{flag}.npy"))
-    assert out["1"][0] == "False"  # the four-wide path ran
+    assert out["1"][0].split()[0] == "False"  # the four-wide path ran
+    assert out["0"][0].split()[2] == out["1"][0].split()[2] == "True"  # every sphere ray open
+    assert out["0"][0].split()[1] == out["1"][0].split()[1]  # the same candidates on the same grid
     ref, _ = brute(v, f, n, x)
     assert np.array_equal(out["0"][1], ref) and np.array_equal(out["1"][1], ref)

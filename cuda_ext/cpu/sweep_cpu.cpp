@@ -245,6 +245,21 @@ __attribute__((target("avx2,popcnt"))) int scan_list_avx2(const Entry* L, uint32
     }
     e += 8;
   }
+  if (e < e1 && nc <= 56) {
+    // the last 1-7 entries, eight read (the list array has room past its end) and the lanes past
+    // e1 masked off: no per-entry branch in run()'s loop
+    const __m256i a = _mm256_permutevar8x32_epi32(_mm256_loadu_si256((const __m256i*)(L + e)), split);
+    const __m256i b = _mm256_permutevar8x32_epi32(_mm256_loadu_si256((const __m256i*)(L + e + 4)), split);
+    const __m256i tris = _mm256_permute2x128_si256(a, b, 0x20), w = _mm256_permute2x128_si256(a, b, 0x31);
+    const unsigned valid = (1u << (e1 - e)) - 1u;
+    const __m256i behind = _mm256_cmpgt_epi32(qd, _mm256_xor_si256(w, flip));
+    const __m256i in = _mm256_cmpeq_epi32(_mm256_and_si256(_mm256_sub_epi32(qb, _mm256_and_si256(w, m20)), g), g);
+    const unsigned keep = (unsigned)_mm256_movemask_ps(_mm256_castsi256_ps(_mm256_andnot_si256(behind, in))) & valid;
+    const __m256i idx = _mm256_load_si256((const __m256i*)kCompress.idx[keep]);
+    _mm256_storeu_si256((__m256i*)(cand + nc), _mm256_permutevar8x32_epi32(tris, idx));
+    nc += __builtin_popcount(keep);
+    e = e1;
+  }
   return nc;
 }
 #endif
@@ -574,7 +589,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         for (int64_t i = 0; i < ncell; ++i) s.start[i + 1] += s.start[i];
         const size_t n_entries = s.start[ncell];
         for (int j = 0; j < 3; ++j) s.start[spare + j] = (uint32_t)n_entries;  // now heads at the spare slot
-        if (s.entries.size() < n_entries + 1) s.entries.resize(n_entries + 1);  // + a slot for writes not kept
+        if (s.entries.size() < n_entries + 8) s.entries.resize(n_entries + 8);  // + a slot for writes not kept, + 7 a scan may read past the end
         my_entries += (int64_t)n_entries;
         // `start` is left holding each cell's end, and the cell before's end is its start
         uint32_t* head = s.start.data();
