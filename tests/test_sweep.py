@@ -152,6 +152,30 @@ def test_sweep_core_boundary_refuses_bad_input(t21):
     assert st["rays_traced"] == 3 * int((x[:, 2] > 0).sum()) and st["triangle_tests"] == 0
 
 
+def test_the_front_list_is_in_fronts_rule_on_exact_zeros():
+    # The sweep lists each node's receivers in front four at a time (AVX2) and the rest one by
+    # one; both must keep in_front's rule, (n0 x0 + n1 x1) + n2 x2 > 0 in double, where the sum is
+    # exactly 0 or -0 (normals and nodes along the axes) as well as near it. With no triangles
+    # every ray in front is open, so the bits are that rule.
+    from sdprt import _core
+
+    rng = np.random.default_rng(11)
+    axes = np.concatenate([np.eye(3), -np.eye(3)])
+    x = np.concatenate([axes, designs.load(10)[0], rng.normal(size=(5, 3))])
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    tilt = np.array([[1.0, 1e-300, 0.0], [0.0, -1e-300, 1.0]])  # products that underflow to +-0
+    n = np.concatenate([axes, tilt, rng.normal(size=(13, 3))])  # 21: four at a time and one left
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    v = rng.normal(size=(len(n), 3)).astype(np.float32)
+    e = _core.Sweep(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), v, n, x, np.inf, 1.0)
+    st = e.run(0, len(x))
+    out = np.zeros((len(n), (len(x) + 31) // 32), np.uint32)
+    e.bits(out)
+    rule = ((n[:, None, 0] * x[None, :, 0] + n[:, None, 1] * x[None, :, 1]) + n[:, None, 2] * x[None, :, 2]) > 0
+    assert np.array_equal(V.unpack_bits(out, len(x)), rule)
+    assert st["rays_traced"] == int(rule.sum()) and st["rays_skipped_hemisphere"] == rule.size - int(rule.sum())
+
+
 
 @pytest.mark.parametrize("threads", [1, 2])
 def test_sweep_with_a_mask_equals_the_grid_with_exclude_and_mask(threads):

@@ -589,7 +589,8 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         for (int64_t i = 0; i < ncell; ++i) s.start[i + 1] += s.start[i];
         const size_t n_entries = s.start[ncell];
         for (int j = 0; j < 3; ++j) s.start[spare + j] = (uint32_t)n_entries;  // now heads at the spare slot
-        if (s.entries.size() < n_entries + 8) s.entries.resize(n_entries + 8);  // + a slot for writes not kept, + 7 a scan may read past the end
+        // + a slot for the writes not kept, and 7 for a scan's last block to read past the end
+        if (s.entries.size() < n_entries + 8) s.entries.resize(n_entries + 8);
         my_entries += (int64_t)n_entries;
         // `start` is left holding each cell's end, and the cell before's end is its start
         uint32_t* head = s.start.data();
