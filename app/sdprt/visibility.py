@@ -137,9 +137,19 @@ def tracer_inputs(vertices, cell_size=0.0, max_distance=math.inf) -> tuple[np.nd
     """What every tracer (cpu, brute, cuda) is given: float32 geometry about its centre, scaled by
     a power of two (2^-e) to unit size, and the cell size and max_distance in those units; and e."""
     v = np.asarray(vertices, dtype=np.float64)
-    center = 0.5 * (v.min(axis=0) + v.max(axis=0))
-    e2 = unit_exponent(v, center)
-    v32, _ = device_coordinates(np.ldexp(v - center, -e2), np.zeros(3))
+    # per column: numpy's axis-0 reduction of an (n, 3) array took 20x as long (1.7 ms, buddha-100k)
+    center = (0.5 * (np.array([v[:, a].min() for a in range(3)]) + np.array([v[:, a].max() for a in range(3)]))
+              if len(v) else np.zeros(3))
+    d = v - center
+    m = max(float(d.max()), -float(d.min())) if len(v) else 0.0
+    if math.isfinite(m):
+        # unit_exponent and device_coordinates of d in fewer passes (the same numbers: |d| < 1
+        # after the scaling, which cannot overflow float32)
+        e2 = math.frexp(m)[1] if m > 0 else 0
+        v32 = np.ascontiguousarray(np.ldexp(d, -e2, out=d), dtype=np.float32)
+    else:
+        e2 = unit_exponent(v, center)
+        v32, _ = device_coordinates(np.ldexp(v - center, -e2), np.zeros(3))
     tmax = math.ldexp(float(max_distance), -e2) if math.isfinite(max_distance) else math.inf
     return v32, math.ldexp(float(cell_size), -e2), tmax, e2
 
@@ -161,7 +171,10 @@ def faces_in_z_order(vertices: np.ndarray, faces) -> np.ndarray:
     """int32 faces sorted along a Z-order curve of their first corners: a cell's triangles then
     sit close together in memory (locality only; the bits do not depend on it)."""
     f32 = np.ascontiguousarray(faces, dtype=np.int32)
-    return np.ascontiguousarray(f32[morton_order(vertices[f32[:, 0]])]) if len(f32) else f32
+    if not len(f32):
+        return f32
+    # np.take: a quarter of fancy indexing's time on rows (buddha-100k 1.3 -> 0.3 ms each)
+    return np.take(f32, morton_order(np.take(vertices, f32[:, 0], axis=0)), axis=0)
 
 
 def offset_scale(vertices32: np.ndarray) -> float:

@@ -1,6 +1,7 @@
 #include "order_cpu.h"
 
 #include <algorithm>
+#include <cstdint>
 #include <cstring>
 #include <vector>
 
@@ -40,6 +41,31 @@ void radix_indices(std::vector<K>& key, std::vector<I>& idx, int digit, int pass
 
 }  // namespace
 
+// The low 21 bits of x moved to every third bit (bit b to 3 b), by masks.
+inline uint64_t spread3(uint64_t x) {
+  x &= 0x1fffffu;
+  x = (x | x << 32) & 0x1f00000000ffffull;
+  x = (x | x << 16) & 0x1f0000ff0000ffull;
+  x = (x | x << 8) & 0x100f00f00f00f00full;
+  x = (x | x << 4) & 0x10c30c30c30c30c3ull;
+  x = (x | x << 2) & 0x1249249249249249ull;
+  return x;
+}
+
+template <class K, class I>
+void morton_sorted(const std::vector<uint64_t>& code, int bits, int64_t* out) {
+  const size_t n = code.size();
+  std::vector<K> key(n);
+  std::vector<I> idx(n);
+  for (size_t i = 0; i < n; ++i) {
+    key[i] = (K)code[i];
+    idx[i] = (I)i;
+  }
+  const int digit = 11, total = 3 * bits;
+  radix_indices(key, idx, digit, (total + digit - 1) / digit);
+  for (size_t i = 0; i < n; ++i) out[i] = (int64_t)idx[i];
+}
+
 void morton_order(const double* p, int64_t n, int bits, int64_t* out) {
   if (n <= 0) return;
   double lo[3], hi[3];
@@ -47,20 +73,17 @@ void morton_order(const double* p, int64_t n, int bits, int64_t* out) {
   for (int64_t i = 1; i < n; ++i)
     for (int a = 0; a < 3; ++a) lo[a] = std::min(lo[a], p[3 * i + a]), hi[a] = std::max(hi[a], p[3 * i + a]);
   const double top = (double)((int64_t(1) << bits) - 1);
-  std::vector<uint64_t> key(n);
-  std::vector<int64_t> idx(n);
+  double ext[3];
+  for (int a = 0; a < 3; ++a) ext[a] = std::max(hi[a] - lo[a], 1e-300);
+  std::vector<uint64_t> code(n);
   for (int64_t i = 0; i < n; ++i) {
-    uint64_t code = 0;
-    for (int a = 0; a < 3; ++a) {
-      const uint64_t q = (uint64_t)(int64_t)((p[3 * i + a] - lo[a]) / std::max(hi[a] - lo[a], 1e-300) * top);
-      for (int b = 0; b < bits; ++b) code |= ((q >> b) & 1u) << (3 * b + a);
-    }
-    key[i] = code;
-    idx[i] = i;
+    uint64_t c = 0;
+    for (int a = 0; a < 3; ++a) c |= spread3((uint64_t)(int64_t)((p[3 * i + a] - lo[a]) / ext[a] * top)) << a;
+    code[i] = c;
   }
-  const int digit = 11, total = 3 * bits;
-  radix_indices(key, idx, digit, (total + digit - 1) / digit);
-  std::memcpy(out, idx.data(), sizeof(int64_t) * (size_t)n);
+  // the codes and indices in 32 bits where they fit: half the bytes through each radix pass
+  if (3 * bits <= 32 && n <= INT32_MAX) morton_sorted<uint32_t, int32_t>(code, bits, out);
+  else morton_sorted<uint64_t, int64_t>(code, bits, out);
 }
 
 void order_descending(const float* key, int64_t n, int32_t* out) {
