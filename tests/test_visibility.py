@@ -448,3 +448,20 @@ def test_long_slanted_triangles_bin_into_every_cell_they_overlap(seed):
     x, _ = designs.load(9)
     a, b, _, _ = bake_both(v, f, n, x, cell_size=0.1)
     assert np.array_equal(a, b) and 0 < np.unpackbits(a.view(np.uint8)).sum() < a.size * 32
+
+
+def test_tracer_inputs_are_unit_exponent_and_device_coordinates():
+    # tracer_inputs computes both in fewer passes; its numbers must be theirs, bit for bit
+    rng = np.random.default_rng(4)
+    base = rng.normal(size=(2000, 3))
+    cases = [base, base * 1e-4 + 1e4, base * 1e4, base * 1e-30, np.zeros((5, 3)), np.array([[1.0, 2.0, 3.0]]),
+             np.asfortranarray(base), base.astype(np.float32)]
+    for v in cases:
+        v64 = np.asarray(v, dtype=np.float64)
+        center = 0.5 * (v64.min(axis=0) + v64.max(axis=0))
+        e2 = V.unit_exponent(v64, center)
+        ref, _ = V.device_coordinates(np.ldexp(v64 - center, -e2), np.zeros(3))
+        v32, cell, tmax, e = V.tracer_inputs(v, 0.5, 2.0)
+        assert e == e2 and v32.dtype == np.float32 and v32.flags["C_CONTIGUOUS"]
+        assert np.array_equal(v32, ref)
+        assert cell == math.ldexp(0.5, -e2) and tmax == math.ldexp(2.0, -e2)
