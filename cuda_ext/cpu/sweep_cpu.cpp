@@ -58,6 +58,19 @@ struct TriBox {
 };
 constexpr float kSub = 16.f;
 static_assert(sizeof(TriBox) == 16, "boxes4 writes a TriBox as four 32-bit lanes");
+
+// The cells a triangle's box covers, x0, y0, x1, y1, from its box in 1/16 cell: floor(u) is
+// floor(16 u) / 16 (u < 4096 cells), the same cells the box pass once stored beside the record.
+// Derived here, 16 bytes a triangle are no longer written and read twice a node: buddha-100k two
+// threads faster in 7 of 8 alternating rounds (by up to 15%), spot (whose records sit in L2) ~2%
+// slower.
+struct Cells {
+  int32_t c[4];
+  int32_t operator[](int j) const { return c[j]; }
+};
+inline Cells cells_of(const TriBox& b, int32_t nx1, int32_t ny1) {
+  return {{(int32_t)(b.x0 >> 4), (int32_t)(b.y0 >> 4), min_(nx1, (int32_t)(b.x1 >> 4)), min_(ny1, (int32_t)(b.y1 >> 4))}};
+}
 constexpr int64_t kMaxCellsAxis = 4095;  // kSub * cells fits 16 bits
 
 // A triangle in a cell's list, with what a ray checks before the ray test, in 8 bytes so that a
@@ -92,9 +105,9 @@ inline uint32_t box_lanes(uint32_t a, uint32_t b, uint32_t c, uint32_t d) { retu
 inline uint32_t box_holds(uint32_t query, uint32_t w) { return ((query - (w & kBoxMask)) & kBoxGuards) == kBoxGuards; }
 
 
-// A triangle's padded 2D box in cell units (truncating non-negative values is floor, without a
-// libm call) and the cells it covers, for the triangles i < n of one class of nodes, far side
-// first, whose corners come in that class's permuted coordinates (p[kx], p[ky], p[kz]) as nine
+// A triangle's padded 2D box in 1/16 cell (truncating non-negative values is floor, without a
+// libm call; cells_of gives the cells it covers), for the triangles i < n of one class of nodes,
+// far side first, whose corners come in that class's permuted coordinates (p[kx], p[ky], p[kz]) as nine
 // arrays (corner-major): read in one stream, without a gather per corner. The projection is
 // sweep_project's, the same floats.
 struct BoxJob {
@@ -103,9 +116,7 @@ struct BoxJob {
   int64_t n;
   float sx, sy, sign, x0, y0, inv;
   float padc;
-  int32_t nx, ny;
   TriBox* rec;
-  int32_t* rect;
   float* hmin;  // per triangle id, or nullptr (only with max_distance)
   float* hmax;  // the same
 };
@@ -121,14 +132,9 @@ int64_t boxes4(const BoxJob& b) {
   const __m128 x0 = _mm_set1_ps(b.x0), y0 = _mm_set1_ps(b.y0), inv = _mm_set1_ps(b.inv);
   const __m128 pad = _mm_set1_ps(b.padc), zero = _mm_setzero_ps(), sub = _mm_set1_ps(kSub);
   const __m128 top = _mm_set1_ps(65535.f);
-  const __m128i nx1 = _mm_set1_epi32(b.nx - 1), ny1 = _mm_set1_epi32(b.ny - 1);
   auto ld = [&](int j, int64_t i) { return _mm_loadu_ps(b.C[j] + i); };
   auto proj = [&](__m128 u, __m128 z, __m128 s, __m128 o) {
     return _mm_mul_ps(_mm_sub_ps(_mm_sub_ps(u, _mm_mul_ps(s, z)), o), inv);
-  };
-  auto imin = [](__m128i a, __m128i v) {  // min_(a, v) = a < v ? a : v
-    const __m128i m = _mm_cmplt_epi32(a, v);
-    return _mm_or_si128(_mm_and_si128(m, a), _mm_andnot_si128(m, v));
   };
   auto q16 = [&](__m128 u) { return _mm_cvttps_epi32(_mm_min_ps(top, _mm_mul_ps(u, sub))); };
   for (int64_t i = 0; i < n4; i += 4) {
@@ -150,16 +156,6 @@ int64_t boxes4(const BoxJob& b) {
     _mm_storeu_ps(rec + 4, e1);
     _mm_storeu_ps(rec + 8, e2);
     _mm_storeu_ps(rec + 12, e3);
-    __m128 r0 = _mm_castsi128_ps(_mm_cvttps_epi32(u0));
-    __m128 r1 = _mm_castsi128_ps(_mm_cvttps_epi32(v0));
-    __m128 r2 = _mm_castsi128_ps(imin(nx1, _mm_cvttps_epi32(u1)));
-    __m128 r3 = _mm_castsi128_ps(imin(ny1, _mm_cvttps_epi32(v1)));
-    _MM_TRANSPOSE4_PS(r0, r1, r2, r3);
-    float* rc = (float*)(b.rect + 4 * i);
-    _mm_storeu_ps(rc, r0);
-    _mm_storeu_ps(rc + 4, r1);
-    _mm_storeu_ps(rc + 8, r2);
-    _mm_storeu_ps(rc + 12, r3);
   }
   return n4;
 }
@@ -186,11 +182,6 @@ void boxes(const BoxJob& b) {
     e.x1 = (uint16_t)(int32_t)min_(65535.f, u1 * kSub);
     e.y0 = (uint16_t)(int32_t)min_(65535.f, v0 * kSub);
     e.y1 = (uint16_t)(int32_t)min_(65535.f, v1 * kSub);
-    int32_t* rc = b.rect + 4 * i;
-    rc[0] = (int32_t)u0;
-    rc[1] = (int32_t)v0;
-    rc[2] = min_(b.nx - 1, (int32_t)u1);
-    rc[3] = min_(b.ny - 1, (int32_t)v1);
   }
   if (b.hmin)
     for (int64_t i = 0; i < b.n; ++i) {
@@ -347,7 +338,6 @@ int64_t front_list(const double* nrm, int64_t n, const double* d, int64_t* out) 
 struct SweepScratch {
   std::vector<int64_t> front;  // receivers in front of the node
   std::vector<TriBox> rec;     // per triangle, far side first: its depth key and box
-  std::vector<int32_t> rect;   // and its cells, x0, y0, x1, y1
   std::vector<float> hmin, hmax;  // per triangle (only with max_distance)
   std::vector<uint32_t> start;
   std::vector<Entry> entries;
@@ -486,7 +476,6 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       if (s.rec.size() != (size_t)nf || s.front.size() != (size_t)n_recv_ + 4) {
         s.rec.resize(nf);
         s.front.resize(n_recv_ + 4);
-        s.rect.resize(4 * (size_t)nf);
       }
       if (bounded && s.hmin.size() != (size_t)nf) {
         s.hmin.resize(nf);
@@ -555,14 +544,15 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         const float* C = depth_corners_.get() + 9 * (size_t)c * nf;
         const float* corner[9];
         for (int j = 0; j < 9; ++j) corner[j] = C + (size_t)j * nf;
-        // pass 1, far side first: each triangle's depth key, box and cells, kept for the scatter,
-        // then the counts of its cells
+        // pass 1, far side first: each triangle's depth key and box, kept for the scatter, then
+        // the counts of its cells
         boxes(BoxJob{corner, depth_ids_.get() + (size_t)c * nf, nf, f.ray.sx, f.ray.sy, f.sign, x0, y0, inv, padc,
-                     (int32_t)nx, (int32_t)ny, s.rec.data(), s.rect.data(), bounded ? s.hmin.data() : nullptr,
+                     s.rec.data(), bounded ? s.hmin.data() : nullptr,
                      bounded ? s.hmax.data() : nullptr});
+        const int32_t nx1 = (int32_t)nx - 1, ny1 = (int32_t)ny - 1;
         uint32_t* cnt = s.start.data() + 1;  // cell c's count in start[c + 1]
         for (int64_t i = 0; i < nf; ++i) {
-          const int32_t* rc = s.rect.data() + 4 * i;
+          const Cells rc = cells_of(s.rec[i], nx1, ny1);
           if (rc[2] - rc[0] <= 1 && rc[3] - rc[1] <= 1) {
             // most triangles cover at most 2 x 2 cells: counted without branching on how many; a
             // cell it does not cover is a spare counter of its own, so that no counter waits on
@@ -596,8 +586,8 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         uint32_t* head = s.start.data();
         Entry* out = s.entries.data();
         for (int64_t i = 0; i < nf; ++i) {
-          const int32_t* rc = s.rect.data() + 4 * i;
           const TriBox& tb4 = s.rec[i];
+          const Cells rc = cells_of(tb4, nx1, ny1);
           const uint64_t tri = tb4.tri, dq = depth_q(tb4.hmax);
           // the box cut to a cell: its low side where the cell is its first, its high side where
           // the cell is its last (the rest of the cell otherwise)
