@@ -193,25 +193,29 @@ void boxes(const BoxJob& b) {
 }  // namespace
 
 #if defined(SDPRT_HIT8)
-// For compressing eight lanes by a mask: the indices of the set bits, lowest first.
+// For compressing L lanes by a mask: the indices of the set bits, lowest first.
+template <class T, int L>
 struct CompressLut {
-  alignas(32) int32_t idx[256][8];
+  alignas(32) T idx[1 << L][L];
   constexpr CompressLut() : idx() {
-    for (int m = 0; m < 256; ++m) {
+    for (int m = 0; m < (1 << L); ++m) {
       int k = 0;
-      for (int j = 0; j < 8; ++j)
+      for (int j = 0; j < L; ++j)
         if ((m >> j) & 1) idx[m][k++] = j;
     }
   }
 };
-constexpr CompressLut kCompress{};
+constexpr CompressLut<int32_t, 8> kCompress{};     // eight 32-bit lanes (list entries)
+constexpr CompressLut<int64_t, 4> kCompress4_64{};  // four 64-bit lanes (receiver indices)
 
 // The scan of a ray's list (the loop in run()), eight entries at a time with AVX2 and without
 // max_distance: the same candidates in the same order, appended to cand from 0; returns how many
 // (at most 64, leaving room for a block) and leaves e at the first entry not read: e1 once an
 // entry wholly behind the origin is met (the lists are sorted by the depth key, so the rest are
-// too), else where fewer than eight remain or cand is full, for run()'s loop to go on from. A step
-// of that loop is ~8 instructions an entry, and a ray reads ~20 entries.
+// too) or the list is read, else where cand is full, for run()'s loop to go on from. A ray reads
+// 27-49 entries (spot, bunny, buddha-100k). The last 1-7 are a masked block below: taken in
+// run()'s loop, a branch each, they had cost buddha's whole bake 3-7%. (One loop for both, the
+// mask on every block, was no faster and spot ~1% slower.)
 __attribute__((target("avx2,popcnt"))) int scan_list_avx2(const Entry* L, uint32_t& e, uint32_t e1, uint32_t qbox,
                                                           uint32_t qdepth, uint32_t* cand) {
   const __m256i flip = _mm256_set1_epi32(INT32_MIN);  // unsigned order by the signed compare
@@ -285,16 +289,6 @@ void box_bounds(const SweepFrame& f, const std::vector<float>& boxes, float& xlo
 // doubles), listed in out (room for n + 3); returns how many.
 __attribute__((target("avx2,popcnt"))) int64_t front_list_avx2(const double* nrm, int64_t n, const double* d,
                                                                int64_t* out) {
-  static constexpr struct Lut {
-    alignas(32) int64_t idx[16][4];
-    constexpr Lut() : idx() {
-      for (int m = 0; m < 16; ++m) {
-        int k = 0;
-        for (int j = 0; j < 4; ++j)
-          if ((m >> j) & 1) idx[m][k++] = j;
-      }
-    }
-  } lut{};
   const double* nx = nrm;
   const double* ny = nrm + n;
   const double* nz = nrm + 2 * n;
@@ -306,7 +300,7 @@ __attribute__((target("avx2,popcnt"))) int64_t front_list_avx2(const double* nrm
     const __m256d e = _mm256_mul_pd(_mm256_loadu_pd(nz + i), d2);
     const __m256d sum = _mm256_add_pd(_mm256_add_pd(a, b), e);
     const unsigned m = (unsigned)_mm256_movemask_pd(_mm256_cmp_pd(sum, _mm256_setzero_pd(), _CMP_GT_OQ));
-    const __m256i idx = _mm256_add_epi64(_mm256_set1_epi64x(i), _mm256_load_si256((const __m256i*)lut.idx[m]));
+    const __m256i idx = _mm256_add_epi64(_mm256_set1_epi64x(i), _mm256_load_si256((const __m256i*)kCompress4_64.idx[m]));
     _mm256_storeu_si256((__m256i*)(out + c), idx);
     c += __builtin_popcount(m);
   }
