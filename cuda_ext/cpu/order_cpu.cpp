@@ -39,8 +39,6 @@ void radix_indices(std::vector<K>& key, std::vector<I>& idx, int digit, int pass
   }
 }
 
-}  // namespace
-
 // The low 21 bits of x moved to every third bit (bit b to 3 b), by masks.
 inline uint64_t spread3(uint64_t x) {
   x &= 0x1fffffu;
@@ -52,6 +50,7 @@ inline uint64_t spread3(uint64_t x) {
   return x;
 }
 
+// The indices of the codes in code order, sorted as K keys and I indices (narrower where they fit).
 template <class K, class I>
 void morton_sorted(const std::vector<uint64_t>& code, int bits, int64_t* out) {
   const size_t n = code.size();
@@ -65,6 +64,8 @@ void morton_sorted(const std::vector<uint64_t>& code, int bits, int64_t* out) {
   radix_indices(key, idx, digit, (total + digit - 1) / digit);
   for (size_t i = 0; i < n; ++i) out[i] = (int64_t)idx[i];
 }
+
+}  // namespace
 
 void morton_order(const double* p, int64_t n, int bits, int64_t* out) {
   if (n <= 0) return;
