@@ -114,13 +114,24 @@ def device_coordinates(vertices, center=None) -> tuple[np.ndarray, np.ndarray]:
     float64 before rounding: moving a scene far from the origin then costs no precision, and
     float32 holds the shape as well as it would at the origin (DESIGN.md invariant 3)."""
     v = np.asarray(vertices, dtype=np.float64)
-    if center is None:
-        center = 0.5 * (v.min(axis=0) + v.max(axis=0))
-    center = np.asarray(center, dtype=np.float64)
+    center = box_center(v) if center is None else np.asarray(center, dtype=np.float64)
     rel = v - center
-    if len(rel) and np.abs(rel).max() >= 3.0e38:
+    if largest_magnitude(rel) >= 3.0e38:
         raise ValueError("coordinates relative to the scene centre overflow float32")
     return np.ascontiguousarray(rel, dtype=np.float32), center
+
+
+def box_center(v: np.ndarray) -> np.ndarray:
+    """The middle of the bounding box of (n, 3) float64 points (the origin for none). Per column:
+    numpy's axis-0 reduction of an (n, 3) array took 20x as long (1.7 ms for buddha-100k)."""
+    if not len(v):
+        return np.zeros(3)
+    return 0.5 * (np.array([v[:, a].min() for a in range(3)]) + np.array([v[:, a].max() for a in range(3)]))
+
+
+def largest_magnitude(d: np.ndarray) -> float:
+    """max |d| without an array of |d| (NaN if d holds one: numpy's max and min pass it on)."""
+    return max(float(d.max()), -float(d.min())) if d.size else 0.0
 
 
 def unit_exponent(vertices, center) -> int:
@@ -128,8 +139,7 @@ def unit_exponent(vertices, center) -> int:
     power of two is exact in float32 and leaves every bit unchanged (the ray test, the offset and
     the grid all scale with it), while the unit range keeps the test's products of two and three
     coordinates clear of float32 underflow (extents below ~1e-13) and overflow (above ~1e12)."""
-    v = np.asarray(vertices, dtype=np.float64)
-    m = float(np.abs(v - np.asarray(center, dtype=np.float64)).max()) if len(v) else 0.0
+    m = largest_magnitude(np.asarray(vertices, dtype=np.float64) - np.asarray(center, dtype=np.float64))
     return math.frexp(m)[1] if m > 0 and math.isfinite(m) else 0
 
 
@@ -137,19 +147,9 @@ def tracer_inputs(vertices, cell_size=0.0, max_distance=math.inf) -> tuple[np.nd
     """What every tracer (cpu, brute, cuda) is given: float32 geometry about its centre, scaled by
     a power of two (2^-e) to unit size, and the cell size and max_distance in those units; and e."""
     v = np.asarray(vertices, dtype=np.float64)
-    # per column: numpy's axis-0 reduction of an (n, 3) array took 20x as long (1.7 ms, buddha-100k)
-    center = (0.5 * (np.array([v[:, a].min() for a in range(3)]) + np.array([v[:, a].max() for a in range(3)]))
-              if len(v) else np.zeros(3))
-    d = v - center
-    m = max(float(d.max()), -float(d.min())) if len(v) else 0.0
-    if math.isfinite(m):
-        # unit_exponent and device_coordinates of d in fewer passes (the same numbers: |d| < 1
-        # after the scaling, which cannot overflow float32)
-        e2 = math.frexp(m)[1] if m > 0 else 0
-        v32 = np.ascontiguousarray(np.ldexp(d, -e2, out=d), dtype=np.float32)
-    else:
-        e2 = unit_exponent(v, center)
-        v32, _ = device_coordinates(np.ldexp(v - center, -e2), np.zeros(3))
+    center = box_center(v)
+    e2 = unit_exponent(v, center)
+    v32, _ = device_coordinates(np.ldexp(v - center, -e2), np.zeros(3))
     tmax = math.ldexp(float(max_distance), -e2) if math.isfinite(max_distance) else math.inf
     return v32, math.ldexp(float(cell_size), -e2), tmax, e2
 
