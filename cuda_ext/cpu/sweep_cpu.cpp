@@ -62,7 +62,7 @@ static_assert(sizeof(TriBox) == 16, "boxes4 writes a TriBox as four 32-bit lanes
 // The cells a triangle's box covers, x0, y0, x1, y1, from its box in 1/16 cell: floor(u) is
 // floor(16 u) / 16 (u < 4096 cells), the same cells the box pass once stored beside the record.
 // Derived here, 16 bytes a triangle are no longer written and read twice a node: buddha-100k two
-// threads faster in 7 of 8 alternating rounds (by up to 15%), spot (whose records sit in L2) ~2%
+// threads faster in 7 of 8 alternating rounds (by up to 16%), spot (whose records sit in L2) ~2%
 // slower.
 struct Cells {
   int32_t c[4];
