@@ -335,6 +335,37 @@ def test_a_cancel_token_stops_a_bake_running_on_another_thread():
     assert bits.any()
 
 
+def test_the_four_wide_box_pass_writes_the_scalar_records(tmp_path):
+    # The box pass places four triangles at a time in SSE2 (cells, spans, lanes and depth key of
+    # each record); SDPRT_SCALAR_BOXES makes every record come from the scalar place_box, as in a
+    # build without SSE2. The same records give the same entries, the same candidates and the same
+    # bits; a lane or a cell placed differently changes the counts or the bits. Triangles of every
+    # size: the 2 x 2 fast path and the general one, boxes reaching the grid's last row and column.
+    rng = np.random.default_rng(11)
+    m = trimesh.creation.icosphere(subdivisions=3)
+    sv, sf, _ = soup(rng, 301)
+    big = rng.normal(size=(9, 3)) * 1.5
+    v = np.concatenate([m.vertices, sv, big])
+    f = np.concatenate([m.faces, sf + len(m.vertices), np.arange(9).reshape(3, 3) + len(m.vertices) + len(sv)])
+    v = v.astype(np.float32).astype(np.float64)
+    n = M.area_weighted_normals(v, f)
+    x, _ = designs.load(9)
+    np.savez(tmp_path / "in.npz", v=v, f=f, n=n, x=x)
+    code = ("import sys, numpy as np; from sdprt import visibility as V; d = np.load(sys.argv[1]); "
+            "b, st = V.trace_sweep(d['v'], d['f'], d['n'], d['x'], cell_size=0.05, progress=False); "
+            "np.save(sys.argv[2], b); print(st['grid_entries'], st['triangle_tests'])")
+    out = {}
+    for flag in ("0", "1"):
+        env = dict(__import__("os").environ, SDPRT_SCALAR_BOXES=flag)
+        p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "in.npz"), str(tmp_path / f"b{flag}.npy")],
+                           env=env, capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr
+        out[flag] = (p.stdout.strip().split(), np.load(tmp_path / f"b{flag}.npy"))
+    assert out["0"][0] == out["1"][0]  # the same entries and triangle tests
+    ref, _ = brute(v, f, n, x)
+    assert np.array_equal(out["0"][1], ref) and np.array_equal(out["1"][1], ref)
+
+
 def test_the_four_wide_path_gives_the_eight_wide_paths_bits(tmp_path):
     # With AVX2 the sweep scans lists and tests triangles eight at a time; SDPRT_NO_AVX2 makes it
     # take the four-wide SSE2 path a processor without AVX2 takes. Both must give brute's bits.

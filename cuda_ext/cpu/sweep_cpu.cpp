@@ -17,6 +17,8 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <cstdlib>
+#include <cstring>
 #include <memory>
 #include <new>
 #include <type_traits>
@@ -46,31 +48,10 @@ int depth_class(const SweepFrame& f) { return 2 * f.ray.kz + (f.sign < 0.f ? 1 :
 
 // 2D cells per node: at most this many (the counts array of one thread), ~16 MB
 constexpr int64_t kMaxCells2D = int64_t(1) << 22;
+// spare heads past the cells' ends (see the scatter)
+constexpr int kSpareHeads = 12;
 
-// A triangle as the first pass of a node leaves it, far side first: its largest depth key and its
-// padded 2D box in fixed point, 1/16 of a cell (kSub), rounded down at both ends; the query rounds
-// its origin the same way, and floor is monotone, so the prefilter never drops a triangle whose
-// padded box holds the origin.
-struct TriBox {
-  float hmax;
-  uint32_t tri;
-  uint16_t x0, x1, y0, y1;
-};
 constexpr float kSub = 16.f;
-static_assert(sizeof(TriBox) == 16, "boxes4 writes a TriBox as four 32-bit lanes");
-
-// The cells a triangle's box covers, x0, y0, x1, y1, from its box in 1/16 cell: floor(u) is
-// floor(16 u) / 16 (u < 4096 cells), the same cells the box pass once stored beside the record.
-// Derived here, 16 bytes a triangle are no longer written and read twice a node: buddha-100k two
-// threads faster in 7 of 8 alternating rounds (by up to 16%), spot (whose records sit in L2) ~2%
-// slower.
-struct Cells {
-  int32_t c[4];
-  int32_t operator[](int j) const { return c[j]; }
-};
-inline Cells cells_of(const TriBox& b, int32_t nx1, int32_t ny1) {
-  return {{(int32_t)(b.x0 >> 4), (int32_t)(b.y0 >> 4), min_(nx1, (int32_t)(b.x1 >> 4)), min_(ny1, (int32_t)(b.y1 >> 4))}};
-}
 constexpr int64_t kMaxCellsAxis = 4095;  // kSub * cells fits 16 bits
 
 // A triangle in a cell's list, with what a ray checks before the ray test, in 8 bytes so that a
@@ -104,18 +85,58 @@ constexpr uint32_t kBoxGuards = 0x84210u, kBoxMask = 0xFFFFFu;
 inline uint32_t box_lanes(uint32_t a, uint32_t b, uint32_t c, uint32_t d) { return a | b << 5 | c << 10 | d << 15; }
 inline uint32_t box_holds(uint32_t query, uint32_t w) { return ((query - (w & kBoxMask)) & kBoxGuards) == kBoxGuards; }
 
+// A triangle as the first pass of a node leaves it, far side first, with all that the count and
+// the scatter need and nothing they must derive again: its cells (the first, c00 = cy0 nx + cx0,
+// and how many more across and down) and its entries' upper word where a cell is both its first
+// and its last (the depth key above the lanes). The box is the padded 2D box in fixed point, 1/16
+// of a cell (kSub), rounded down at both ends; the query rounds its origin the same way, and floor
+// is monotone, so the prefilter never drops a triangle whose padded box holds the origin.
+struct TriBox {
+  uint32_t tri;
+  uint32_t w;      // depth_q(hmax) | box_lanes(xl, yl, xh, yh)
+  uint32_t c00;    // cy0 * nx + cx0
+  int16_t dx, dy;  // cx1 - cx0, cy1 - cy0
+};
+static_assert(sizeof(TriBox) == 16, "boxes4 writes a TriBox as four 32-bit lanes");
 
-// A triangle's padded 2D box in 1/16 cell (truncating non-negative values is floor, without a
-// libm call; cells_of gives the cells it covers), for the triangles i < n of one class of nodes,
-// far side first, whose corners come in that class's permuted coordinates (p[kx], p[ky], p[kz]) as nine
-// arrays (corner-major): read in one stream, without a gather per corner. The projection is
-// sweep_project's, the same floats.
+// What the box pass needs of the node's 2D grid to place a box in it.
+struct GridPlace {
+  int32_t nx, nx1, ny1;  // cells across; the last column and row
+  DepthQ depth_q;
+};
+
+// The record of a box given in 1/16 cell (x0, x1, y0, y1: floor(kSub u), at most 65535): its cells
+// are floor(u) = floor(16 u) / 16 (u < 4096 cells), the last ones clamped to the grid, and its
+// lanes the box cut to a cell where it starts and ends there. boxes4 computes the same integers on
+// four lanes.
+inline TriBox place_box(uint32_t tri, float hmax, uint32_t x0, uint32_t x1, uint32_t y0, uint32_t y1,
+                        const GridPlace& g) {
+  const int32_t cx0 = (int32_t)(x0 >> 4), cy0 = (int32_t)(y0 >> 4);
+  const int32_t cx1 = min_(g.nx1, (int32_t)(x1 >> 4)), cy1 = min_(g.ny1, (int32_t)(y1 >> 4));
+  const uint32_t xl = x0 & 15u, yl = y0 & 15u;
+  const uint32_t xh = 15u - min_<uint32_t>(15u, x1 - ((uint32_t)cx1 << 4));
+  const uint32_t yh = 15u - min_<uint32_t>(15u, y1 - ((uint32_t)cy1 << 4));
+  TriBox r;
+  r.tri = tri;
+  r.w = g.depth_q(hmax) | box_lanes(xl, yl, xh, yh);
+  r.c00 = (uint32_t)(cy0 * g.nx + cx0);
+  r.dx = (int16_t)(cx1 - cx0);
+  r.dy = (int16_t)(cy1 - cy0);
+  return r;
+}
+
+// The records of the triangles i < n of one class of nodes, far side first, whose corners come in
+// that class's permuted coordinates (p[kx], p[ky], p[kz]) as nine arrays (corner-major): read in
+// one stream, without a gather per corner. The projection is sweep_project's, the same floats; the
+// box is truncated to 1/16 cell (truncating non-negative values is floor, without a libm call) and
+// placed by place_box.
 struct BoxJob {
   const float* const* C;  // C[3 j + a]: coordinate a (x, y, z permuted) of corner j, per triangle
   const int32_t* id;
   int64_t n;
   float sx, sy, sign, x0, y0, inv;
   float padc;
+  GridPlace g;
   TriBox* rec;
   float* hmin;  // per triangle id, or nullptr (only with max_distance)
   float* hmax;  // the same
@@ -124,33 +145,54 @@ struct BoxJob {
 #if defined(__SSE2__)
 // Four triangles at a time, the same floats as the loop in boxes(): minps and maxps are min_ and
 // max_ exactly (a < b ? a : b, a > b ? a : b), and truncation of these non-negative values is the
-// same cvttps. (The compiler does not vectorize the plain loop: with trapping math it may not turn
-// the selects into minps.) Returns how many triangles it did.
+// same cvttps; then place_box's integers on lanes (pmaddwd forms cy0 nx + cx0 from 16-bit halves:
+// both at most 4095). (The compiler does not vectorize the plain loop: with trapping math it may
+// not turn the selects into minps.) Returns how many triangles it did.
+// Placed here once, not unpacked from 16-bit corners in the count and again in the scatter: spot,
+// one thread, 21% fewer instructions in the sweep's own code (cachegrind), its binning 25 -> 23-24
+// ms (the scatter's time is in its stores, below).
 int64_t boxes4(const BoxJob& b) {
   const int64_t n4 = b.n & ~int64_t(3);
   const __m128 sx = _mm_set1_ps(b.sx), sy = _mm_set1_ps(b.sy), sg = _mm_set1_ps(b.sign);
   const __m128 x0 = _mm_set1_ps(b.x0), y0 = _mm_set1_ps(b.y0), inv = _mm_set1_ps(b.inv);
   const __m128 pad = _mm_set1_ps(b.padc), zero = _mm_setzero_ps(), sub = _mm_set1_ps(kSub);
-  const __m128 top = _mm_set1_ps(65535.f);
+  const __m128 top = _mm_set1_ps(65535.f), dtop = _mm_set1_ps(4095.f);
+  const __m128 dlo = _mm_set1_ps(b.g.depth_q.lo), dscale = _mm_set1_ps(b.g.depth_q.scale);
+  const __m128i nx1 = _mm_set1_epi32(b.g.nx1), ny1 = _mm_set1_epi32(b.g.ny1), f15 = _mm_set1_epi32(15);
+  const __m128i rowmul = _mm_set1_epi32(1 | b.g.nx << 16), lo16 = _mm_set1_epi32(0xFFFF);
   auto ld = [&](int j, int64_t i) { return _mm_loadu_ps(b.C[j] + i); };
   auto proj = [&](__m128 u, __m128 z, __m128 s, __m128 o) {
     return _mm_mul_ps(_mm_sub_ps(_mm_sub_ps(u, _mm_mul_ps(s, z)), o), inv);
   };
   auto q16 = [&](__m128 u) { return _mm_cvttps_epi32(_mm_min_ps(top, _mm_mul_ps(u, sub))); };
+  auto min_i = [](__m128i a, __m128i c) {  // min_(c, a) = c < a ? c : a, SSE2 has no pminsd
+    const __m128i m = _mm_cmpgt_epi32(a, c);
+    return _mm_or_si128(_mm_and_si128(m, c), _mm_andnot_si128(m, a));
+  };
   for (int64_t i = 0; i < n4; i += 4) {
     const __m128 az = ld(2, i), bz = ld(5, i), cz = ld(8, i);
     const __m128 AX = proj(ld(0, i), az, sx, x0), AY = proj(ld(1, i), az, sy, y0);
     const __m128 BX = proj(ld(3, i), bz, sx, x0), BY = proj(ld(4, i), bz, sy, y0);
     const __m128 CX = proj(ld(6, i), cz, sx, x0), CY = proj(ld(7, i), cz, sy, y0);
-    const __m128 u0 = _mm_max_ps(zero, _mm_sub_ps(_mm_min_ps(_mm_min_ps(AX, BX), CX), pad));
-    const __m128 u1 = _mm_max_ps(zero, _mm_add_ps(_mm_max_ps(_mm_max_ps(AX, BX), CX), pad));
-    const __m128 v0 = _mm_max_ps(zero, _mm_sub_ps(_mm_min_ps(_mm_min_ps(AY, BY), CY), pad));
-    const __m128 v1 = _mm_max_ps(zero, _mm_add_ps(_mm_max_ps(_mm_max_ps(AY, BY), CY), pad));
-    __m128 e0 = _mm_max_ps(_mm_max_ps(_mm_mul_ps(sg, az), _mm_mul_ps(sg, bz)), _mm_mul_ps(sg, cz));
-    __m128 e1 = _mm_castsi128_ps(_mm_loadu_si128((const __m128i*)(b.id + i)));
-    __m128 e2 = _mm_castsi128_ps(_mm_or_si128(q16(u0), _mm_slli_epi32(q16(u1), 16)));
-    __m128 e3 = _mm_castsi128_ps(_mm_or_si128(q16(v0), _mm_slli_epi32(q16(v1), 16)));
-    _MM_TRANSPOSE4_PS(e0, e1, e2, e3);  // four TriBox records: hmax, tri, x0 | x1 << 16, y0 | y1 << 16
+    const __m128i X0 = q16(_mm_max_ps(zero, _mm_sub_ps(_mm_min_ps(_mm_min_ps(AX, BX), CX), pad)));
+    const __m128i X1 = q16(_mm_max_ps(zero, _mm_add_ps(_mm_max_ps(_mm_max_ps(AX, BX), CX), pad)));
+    const __m128i Y0 = q16(_mm_max_ps(zero, _mm_sub_ps(_mm_min_ps(_mm_min_ps(AY, BY), CY), pad)));
+    const __m128i Y1 = q16(_mm_max_ps(zero, _mm_add_ps(_mm_max_ps(_mm_max_ps(AY, BY), CY), pad)));
+    const __m128 h = _mm_max_ps(_mm_max_ps(_mm_mul_ps(sg, az), _mm_mul_ps(sg, bz)), _mm_mul_ps(sg, cz));
+    const __m128i dq = _mm_slli_epi32(
+        _mm_cvttps_epi32(_mm_min_ps(dtop, _mm_max_ps(zero, _mm_mul_ps(_mm_sub_ps(h, dlo), dscale)))), kDepthShift);
+    const __m128i cx0 = _mm_srli_epi32(X0, 4), cy0 = _mm_srli_epi32(Y0, 4);
+    const __m128i cx1 = min_i(_mm_srli_epi32(X1, 4), nx1), cy1 = min_i(_mm_srli_epi32(Y1, 4), ny1);
+    const __m128i xh = _mm_sub_epi32(f15, min_i(_mm_sub_epi32(X1, _mm_slli_epi32(cx1, 4)), f15));
+    const __m128i yh = _mm_sub_epi32(f15, min_i(_mm_sub_epi32(Y1, _mm_slli_epi32(cy1, 4)), f15));
+    const __m128i lanes = _mm_or_si128(_mm_or_si128(_mm_and_si128(X0, f15), _mm_slli_epi32(_mm_and_si128(Y0, f15), 5)),
+                                       _mm_or_si128(_mm_slli_epi32(xh, 10), _mm_slli_epi32(yh, 15)));
+    __m128 e0 = _mm_castsi128_ps(_mm_loadu_si128((const __m128i*)(b.id + i)));
+    __m128 e1 = _mm_castsi128_ps(_mm_or_si128(dq, lanes));
+    __m128 e2 = _mm_castsi128_ps(_mm_madd_epi16(_mm_or_si128(cx0, _mm_slli_epi32(cy0, 16)), rowmul));
+    __m128 e3 = _mm_castsi128_ps(_mm_or_si128(_mm_and_si128(_mm_sub_epi32(cx1, cx0), lo16),
+                                              _mm_slli_epi32(_mm_sub_epi32(cy1, cy0), 16)));
+    _MM_TRANSPOSE4_PS(e0, e1, e2, e3);  // four TriBox records: tri, w, c00, dx | dy << 16
     float* rec = (float*)(b.rec + i);
     _mm_storeu_ps(rec, e0);
     _mm_storeu_ps(rec + 4, e1);
@@ -163,11 +205,22 @@ int64_t boxes4(const BoxJob& b) {
 int64_t boxes4(const BoxJob&) { return 0; }
 #endif
 
+// SDPRT_SCALAR_BOXES set (to anything but 0) places every box by the loop below, place_box, as a
+// build without SSE2 does: how the tests check that boxes4 writes the same records.
+bool scalar_boxes() {
+  static const bool yes = [] {
+    const char* on = std::getenv("SDPRT_SCALAR_BOXES");
+    return on && *on && std::strcmp(on, "0") != 0;
+  }();
+  return yes;
+}
+
 void boxes(const BoxJob& b) {
   const float* ax = b.C[0]; const float* ay = b.C[1]; const float* az = b.C[2];
   const float* bx = b.C[3]; const float* by = b.C[4]; const float* bz = b.C[5];
   const float* cx = b.C[6]; const float* cy = b.C[7]; const float* cz = b.C[8];
-  for (int64_t i = boxes4(b); i < b.n; ++i) {
+  auto q16 = [](float u) { return (uint32_t)(int32_t)min_(65535.f, u * kSub); };
+  for (int64_t i = scalar_boxes() ? 0 : boxes4(b); i < b.n; ++i) {
     const float AX = ((ax[i] - b.sx * az[i]) - b.x0) * b.inv, AY = ((ay[i] - b.sy * az[i]) - b.y0) * b.inv;
     const float BX = ((bx[i] - b.sx * bz[i]) - b.x0) * b.inv, BY = ((by[i] - b.sy * bz[i]) - b.y0) * b.inv;
     const float CX = ((cx[i] - b.sx * cz[i]) - b.x0) * b.inv, CY = ((cy[i] - b.sy * cz[i]) - b.y0) * b.inv;
@@ -175,13 +228,8 @@ void boxes(const BoxJob& b) {
     const float u1 = max_(0.f, max_(max_(AX, BX), CX) + b.padc);
     const float v0 = max_(0.f, min_(min_(AY, BY), CY) - b.padc);
     const float v1 = max_(0.f, max_(max_(AY, BY), CY) + b.padc);
-    TriBox& e = b.rec[i];
-    e.hmax = max_(max_(b.sign * az[i], b.sign * bz[i]), b.sign * cz[i]);
-    e.tri = (uint32_t)b.id[i];
-    e.x0 = (uint16_t)(int32_t)min_(65535.f, u0 * kSub);
-    e.x1 = (uint16_t)(int32_t)min_(65535.f, u1 * kSub);
-    e.y0 = (uint16_t)(int32_t)min_(65535.f, v0 * kSub);
-    e.y1 = (uint16_t)(int32_t)min_(65535.f, v1 * kSub);
+    const float h = max_(max_(b.sign * az[i], b.sign * bz[i]), b.sign * cz[i]);
+    b.rec[i] = place_box((uint32_t)b.id[i], h, q16(u0), q16(u1), q16(v0), q16(v1), b.g);
   }
   if (b.hmin)
     for (int64_t i = 0; i < b.n; ++i) {
@@ -524,9 +572,10 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         }
       }
       const int64_t ncell = any ? nx * ny : 0;
-      // each cell's count then end, and past them three spare counters (start[spare + j]) for the
-      // cells a triangle of the 2 x 2 fast path does not cover
-      s.start.assign(ncell + 1 + 3, 0u);
+      // each cell's count then end, and past them spare counters (start[spare + j]) for the cells
+      // a triangle of the 2 x 2 fast path does not cover: three for the count, kSpareHeads for
+      // the scatter
+      s.start.assign(ncell + 1 + kSpareHeads, 0u);
       const size_t spare = (size_t)ncell + 1;
       if (any) {
         // a triangle's box is a min and max of its corners in cell units, less or more the padding
@@ -538,21 +587,21 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         const float* C = depth_corners_.get() + 9 * (size_t)c * nf;
         const float* corner[9];
         for (int j = 0; j < 9; ++j) corner[j] = C + (size_t)j * nf;
-        // pass 1, far side first: each triangle's depth key and box, kept for the scatter, then
-        // the counts of its cells
-        boxes(BoxJob{corner, depth_ids_.get() + (size_t)c * nf, nf, f.ray.sx, f.ray.sy, f.sign, x0, y0, inv, padc,
-                     s.rec.data(), bounded ? s.hmin.data() : nullptr,
-                     bounded ? s.hmax.data() : nullptr});
+        // pass 1, far side first: each triangle's record, kept for the scatter, then the counts
+        // of its cells
         const int32_t nx1 = (int32_t)nx - 1, ny1 = (int32_t)ny - 1;
+        boxes(BoxJob{corner, depth_ids_.get() + (size_t)c * nf, nf, f.ray.sx, f.ray.sy, f.sign, x0, y0, inv, padc,
+                     GridPlace{(int32_t)nx, nx1, ny1, depth_q}, s.rec.data(), bounded ? s.hmin.data() : nullptr,
+                     bounded ? s.hmax.data() : nullptr});
         uint32_t* cnt = s.start.data() + 1;  // cell c's count in start[c + 1]
         for (int64_t i = 0; i < nf; ++i) {
-          const Cells rc = cells_of(s.rec[i], nx1, ny1);
-          if (rc[2] - rc[0] <= 1 && rc[3] - rc[1] <= 1) {
+          const TriBox& r = s.rec[i];
+          if (r.dx <= 1 && r.dy <= 1) {
             // most triangles cover at most 2 x 2 cells: counted without branching on how many; a
             // cell it does not cover is a spare counter of its own, so that no counter waits on
             // the one just before it (a cell counted twice in a row would)
-            const uint32_t ox = rc[2] > rc[0], oy = rc[3] > rc[1];
-            const size_t c00 = (size_t)rc[1] * nx + rc[0];
+            const uint32_t ox = r.dx > 0, oy = r.dy > 0;
+            const size_t c00 = r.c00;
             const size_t c10 = pick(ox, c00 + 1, spare - 1), c01 = pick(oy, c00 + nx, spare);
             const size_t c11 = pick(ox & oy, c00 + nx + 1, spare + 1);
             cnt[c00] += 1;
@@ -560,8 +609,8 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
             cnt[c01] += 1;
             cnt[c11] += 1;
           } else {
-            for (int32_t y = rc[1]; y <= rc[3]; ++y)
-              for (int32_t x = rc[0]; x <= rc[2]; ++x) ++cnt[(size_t)y * nx + x];
+            for (int32_t y = 0; y <= r.dy; ++y)
+              for (int32_t x = 0; x <= r.dx; ++x) ++cnt[r.c00 + (size_t)y * nx + x];
           }
         }
         uint64_t total_entries = 0;
@@ -572,47 +621,49 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         }
         for (int64_t i = 0; i < ncell; ++i) s.start[i + 1] += s.start[i];
         const size_t n_entries = s.start[ncell];
-        for (int j = 0; j < 3; ++j) s.start[spare + j] = (uint32_t)n_entries;  // now heads at the spare slot
+        for (int j = 0; j < kSpareHeads; ++j) s.start[spare + j] = (uint32_t)n_entries;  // now heads at the spare slot
         // + a slot for the writes not kept, and 7 for a scan's last block to read past the end
         if (s.entries.size() < n_entries + 8) s.entries.resize(n_entries + 8);
         my_entries += (int64_t)n_entries;
         // `start` is left holding each cell's end, and the cell before's end is its start
         uint32_t* head = s.start.data();
         Entry* out = s.entries.data();
+        // the lanes of an entry (above its triangle): the box's low side where the cell is its
+        // first, its high side where the cell is its last
+        constexpr uint64_t kLoX = uint64_t(0x1Fu) << 32, kLoY = uint64_t(0x3E0u) << 32;
+        constexpr uint64_t kHiX = uint64_t(0x7C00u) << 32, kHiY = uint64_t(0xF8000u) << 32;
         for (int64_t i = 0; i < nf; ++i) {
-          const TriBox& tb4 = s.rec[i];
-          const Cells rc = cells_of(tb4, nx1, ny1);
-          const uint64_t tri = tb4.tri, dq = depth_q(tb4.hmax);
-          // the box cut to a cell: its low side where the cell is its first, its high side where
-          // the cell is its last (the rest of the cell otherwise)
-          const uint32_t xl = tb4.x0 - ((uint32_t)rc[0] << 4), yl = tb4.y0 - ((uint32_t)rc[1] << 4);
-          const uint32_t xh = 15u - min_<uint32_t>(15u, tb4.x1 - ((uint32_t)rc[2] << 4));
-          const uint32_t yh = 15u - min_<uint32_t>(15u, tb4.y1 - ((uint32_t)rc[3] << 4));
-          if (rc[2] - rc[0] <= 1 && rc[3] - rc[1] <= 1) {
+          const TriBox& r = s.rec[i];
+          const uint64_t whole = r.tri | (uint64_t)r.w << 32;  // the entry of a cell both first and last
+          if (r.dx <= 1 && r.dy <= 1) {
             // the same 2 x 2 cells; a cell the triangle does not cover gets the write in the
             // spare slot past the end, and its head does not move
-            const uint32_t ox = rc[2] > rc[0], oy = rc[3] > rc[1];
-            const size_t c00 = (size_t)rc[1] * nx + rc[0];
-            // a cell it does not cover is a spare head, each its own, that always points at the
-            // spare slot: no head waits on another, and (by pick) no branch on a coin toss
-            const size_t c10 = pick(ox, c00 + 1, spare), c01 = pick(oy, c00 + nx, spare + 1);
-            const size_t c11 = pick(ox & oy, c00 + nx + 1, spare + 2);
-            const uint32_t mx = ox - 1u, my = oy - 1u;  // all ones where the cell is also the last
-            const uint32_t A = xl, B = yl << 5, C = xh << 10, D = yh << 15;
-            const uint64_t hi = tri | dq << 32;
-            out[head[c00]++] = hi | (uint64_t)(A | B | (C & mx) | (D & my)) << 32;
-            out[head[c10]] = hi | (uint64_t)(B | C | (D & my)) << 32;
+            const uint32_t ox = r.dx > 0, oy = r.dy > 0;
+            const size_t c00 = r.c00;
+            // a cell it does not cover is a spare head that always points at the spare slot (by
+            // pick, no branch on a coin toss), from one of four sets of three, in turn: with one
+            // set, a spare's load waited on the store of the triangle just before (most triangles
+            // skip c11), a chain through memory that took a quarter of the scatter (spot, one
+            // thread, 12.7-13.3 -> 9.3-9.6 ms; buddha-100k 264-292 -> 230-269; eight sets were
+            // no faster, and the count's three spares did not gain from it)
+            const size_t sp = spare + 3 * (size_t)(i & 3);
+            const size_t c10 = pick(ox, c00 + 1, sp), c01 = pick(oy, c00 + nx, sp + 1);
+            const size_t c11 = pick(ox & oy, c00 + nx + 1, sp + 2);
+            const uint64_t hx = ((uint64_t)0 - ox) & kHiX, hy = ((uint64_t)0 - oy) & kHiY;  // not the last
+            out[head[c00]++] = whole & ~(hx | hy);
+            out[head[c10]] = whole & ~(kLoX | hy);
             head[c10] += ox;
-            out[head[c01]] = hi | (uint64_t)(A | (C & mx) | D) << 32;
+            out[head[c01]] = whole & ~(kLoY | hx);
             head[c01] += oy;
-            out[head[c11]] = hi | (uint64_t)(C | D) << 32;
+            out[head[c11]] = whole & ~(kLoX | kLoY);
             head[c11] += ox & oy;
           } else {
-            for (int32_t y = rc[1]; y <= rc[3]; ++y)
-              for (int32_t x = rc[0]; x <= rc[2]; ++x) {
-                const uint32_t lanes = box_lanes(x == rc[0] ? xl : 0u, y == rc[1] ? yl : 0u, x == rc[2] ? xh : 0u,
-                                                 y == rc[3] ? yh : 0u);
-                out[head[(size_t)y * nx + x]++] = tri | (dq | lanes) << 32;
+            const uint64_t depth = whole & ~((uint64_t)kBoxMask << 32);
+            for (int32_t y = 0; y <= r.dy; ++y)
+              for (int32_t x = 0; x <= r.dx; ++x) {
+                const uint64_t keep = (x == 0 ? kLoX : 0u) | (y == 0 ? kLoY : 0u) | (x == r.dx ? kHiX : 0u) |
+                                      (y == r.dy ? kHiY : 0u);
+                out[head[r.c00 + (size_t)y * nx + x]++] = depth | (whole & keep);
               }
           }
         }
