@@ -572,10 +572,9 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         }
       }
       const int64_t ncell = any ? nx * ny : 0;
-      // each cell's count then end, and past them spare counters (start[spare + j]) for the cells
-      // a triangle of the 2 x 2 fast path does not cover: three for the count, kSpareHeads for
-      // the scatter
-      s.start.assign(ncell + 1 + kSpareHeads, 0u);
+      // each cell's count then end, and past them the counters of the cells a triangle of the
+      // last row or column adds 0 to (nx + 1), then the spare heads of the scatter
+      s.start.assign(ncell + 1 + std::max<int64_t>(kSpareHeads, nx + 1), 0u);
       const size_t spare = (size_t)ncell + 1;
       if (any) {
         // a triangle's box is a min and max of its corners in cell units, less or more the padding
@@ -597,17 +596,16 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         for (int64_t i = 0; i < nf; ++i) {
           const TriBox& r = s.rec[i];
           if (r.dx <= 1 && r.dy <= 1) {
-            // most triangles cover at most 2 x 2 cells: counted without branching on how many; a
-            // cell it does not cover is a spare counter of its own, so that no counter waits on
-            // the one just before it (a cell counted twice in a row would)
+            // most triangles cover at most 2 x 2 cells: counted without branching on how many, 0
+            // added to a cell it does not cover. (Three spare counters, one for each cell not
+            // covered, made a chain through memory, each load waiting on the store of the triangle
+            // just before: spot, one thread, the count 13.0-13.9 -> 10.8-11.1 ms without them.)
             const uint32_t ox = r.dx > 0, oy = r.dy > 0;
             const size_t c00 = r.c00;
-            const size_t c10 = pick(ox, c00 + 1, spare - 1), c01 = pick(oy, c00 + nx, spare);
-            const size_t c11 = pick(ox & oy, c00 + nx + 1, spare + 1);
             cnt[c00] += 1;
-            cnt[c10] += 1;
-            cnt[c01] += 1;
-            cnt[c11] += 1;
+            cnt[c00 + 1] += ox;
+            cnt[c00 + nx] += oy;
+            cnt[c00 + nx + 1] += ox & oy;
           } else {
             for (int32_t y = 0; y <= r.dy; ++y)
               for (int32_t x = 0; x <= r.dx; ++x) ++cnt[r.c00 + (size_t)y * nx + x];
@@ -644,8 +642,9 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
             // pick, no branch on a coin toss), from one of four sets of three, in turn: with one
             // set, a spare's load waited on the store of the triangle just before (most triangles
             // skip c11), a chain through memory that took a quarter of the scatter (spot, one
-            // thread, 12.7-13.3 -> 9.3-9.6 ms; buddha-100k 264-292 -> 230-269; eight sets were
-            // no faster, and the count's three spares did not gain from it)
+            // thread, 12.7-13.3 -> 9.3-9.6 ms; buddha-100k 264-292 -> 230-269; eight sets were no
+            // faster). Writing the cells not covered at their own heads instead (each list with a
+            // spare slot after it, as the count adds 0) was slower: 9.3-9.6 -> 10.0-10.1 ms.
             const size_t sp = spare + 3 * (size_t)(i & 3);
             const size_t c10 = pick(ox, c00 + 1, sp), c01 = pick(oy, c00 + nx, sp + 1);
             const size_t c11 = pick(ox & oy, c00 + nx + 1, sp + 2);
