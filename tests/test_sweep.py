@@ -335,12 +335,13 @@ def test_a_cancel_token_stops_a_bake_running_on_another_thread():
     assert bits.any()
 
 
-def test_the_four_wide_box_pass_writes_the_scalar_records(tmp_path):
-    # The box pass places four triangles at a time in SSE2 (cells, spans, lanes and depth key of
-    # each record); SDPRT_SCALAR_BOXES makes every record come from the scalar place_box, as in a
-    # build without SSE2. The same records give the same entries, the same candidates and the same
-    # bits; a lane or a cell placed differently changes the counts or the bits. Triangles of every
-    # size: the 2 x 2 fast path and the general one, boxes reaching the grid's last row and column.
+def test_the_wide_box_passes_write_the_scalar_records(tmp_path):
+    # The box pass places eight triangles at a time with AVX2, four in SSE2 (SDPRT_NO_AVX2): the
+    # cells, spans, lanes and depth key of each record. SDPRT_SCALAR_BOXES makes every record come
+    # from the scalar place_box, as in a build without SSE2. The same records give the same
+    # entries, the same candidates and the same bits; a lane or a cell placed differently changes
+    # the counts or the bits. Triangles of every size: the 2 x 2 fast path and the general one,
+    # boxes reaching the grid's last row and column.
     rng = np.random.default_rng(11)
     m = trimesh.creation.icosphere(subdivisions=3)
     sv, sf, _ = soup(rng, 301)
@@ -355,15 +356,19 @@ def test_the_four_wide_box_pass_writes_the_scalar_records(tmp_path):
             "b, st = V.trace_sweep(d['v'], d['f'], d['n'], d['x'], cell_size=0.05, progress=False); "
             "np.save(sys.argv[2], b); print(st['grid_entries'], st['triangle_tests'])")
     out = {}
-    for flag in ("0", "1"):
-        env = dict(__import__("os").environ, SDPRT_SCALAR_BOXES=flag)
-        p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "in.npz"), str(tmp_path / f"b{flag}.npy")],
+    runs = {"avx2": ("0", "0"), "scalar": ("1", "0"), "sse2": ("0", "1"), "scalar, four-wide tests": ("1", "1")}
+    for name, flags in runs.items():
+        env = dict(__import__("os").environ, SDPRT_SCALAR_BOXES=flags[0], SDPRT_NO_AVX2=flags[1])
+        p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "in.npz"), str(tmp_path / f"{len(out)}.npy")],
                            env=env, capture_output=True, text=True, timeout=300)
         assert p.returncode == 0, p.stderr
-        out[flag] = (p.stdout.strip().split(), np.load(tmp_path / f"b{flag}.npy"))
-    assert out["0"][0] == out["1"][0]  # the same entries and triangle tests
+        out[name] = (p.stdout.strip().split(), np.load(tmp_path / f"{len(out)}.npy"))
+    # the same entries and triangle tests (the rays tested four at a time count their tests apart)
+    assert out["avx2"][0] == out["scalar"][0]
+    assert out["sse2"][0] == out["scalar, four-wide tests"][0]
     ref, _ = brute(v, f, n, x)
-    assert np.array_equal(out["0"][1], ref) and np.array_equal(out["1"][1], ref)
+    for name in out:
+        assert np.array_equal(out[name][1], ref), name
 
 
 def test_the_four_wide_path_gives_the_eight_wide_paths_bits(tmp_path):

@@ -205,6 +205,67 @@ int64_t boxes4(const BoxJob& b) {
 int64_t boxes4(const BoxJob&) { return 0; }
 #endif
 
+#if defined(SDPRT_HIT8)
+// boxes4 on eight lanes with AVX2 (where the processor has it, cpu_has_avx2): the same floats and
+// integers, eight records a step. Spot, one thread, 3 bakes: the box pass 18.5 -> 9.4 ms (an eight-
+// wide pass that left the cells to the count and scatter had gained only a few percent).
+__attribute__((target("avx2"))) int64_t boxes8(const BoxJob& b) {
+  const int64_t n8 = b.n & ~int64_t(7);
+  const __m256 sx = _mm256_set1_ps(b.sx), sy = _mm256_set1_ps(b.sy), sg = _mm256_set1_ps(b.sign);
+  const __m256 x0 = _mm256_set1_ps(b.x0), y0 = _mm256_set1_ps(b.y0), inv = _mm256_set1_ps(b.inv);
+  const __m256 pad = _mm256_set1_ps(b.padc), zero = _mm256_setzero_ps(), sub = _mm256_set1_ps(kSub);
+  const __m256 top = _mm256_set1_ps(65535.f), dtop = _mm256_set1_ps(4095.f);
+  const __m256 dlo = _mm256_set1_ps(b.g.depth_q.lo), dscale = _mm256_set1_ps(b.g.depth_q.scale);
+  const __m256i nx1 = _mm256_set1_epi32(b.g.nx1), ny1 = _mm256_set1_epi32(b.g.ny1), f15 = _mm256_set1_epi32(15);
+  const __m256i rowmul = _mm256_set1_epi32(1 | b.g.nx << 16), lo16 = _mm256_set1_epi32(0xFFFF);
+  // (macros: a lambda here would not be compiled for AVX2)
+#define SDPRT_LD(j) _mm256_loadu_ps(b.C[j] + i)
+#define SDPRT_PROJ(u, z, s, o) _mm256_mul_ps(_mm256_sub_ps(_mm256_sub_ps(u, _mm256_mul_ps(s, z)), o), inv)
+#define SDPRT_Q16(u) _mm256_cvttps_epi32(_mm256_min_ps(top, _mm256_mul_ps(u, sub)))
+  for (int64_t i = 0; i < n8; i += 8) {
+    const __m256 az = SDPRT_LD(2), bz = SDPRT_LD(5), cz = SDPRT_LD(8);
+    const __m256 AX = SDPRT_PROJ(SDPRT_LD(0), az, sx, x0), AY = SDPRT_PROJ(SDPRT_LD(1), az, sy, y0);
+    const __m256 BX = SDPRT_PROJ(SDPRT_LD(3), bz, sx, x0), BY = SDPRT_PROJ(SDPRT_LD(4), bz, sy, y0);
+    const __m256 CX = SDPRT_PROJ(SDPRT_LD(6), cz, sx, x0), CY = SDPRT_PROJ(SDPRT_LD(7), cz, sy, y0);
+    const __m256i X0 = SDPRT_Q16(_mm256_max_ps(zero, _mm256_sub_ps(_mm256_min_ps(_mm256_min_ps(AX, BX), CX), pad)));
+    const __m256i X1 = SDPRT_Q16(_mm256_max_ps(zero, _mm256_add_ps(_mm256_max_ps(_mm256_max_ps(AX, BX), CX), pad)));
+    const __m256i Y0 = SDPRT_Q16(_mm256_max_ps(zero, _mm256_sub_ps(_mm256_min_ps(_mm256_min_ps(AY, BY), CY), pad)));
+    const __m256i Y1 = SDPRT_Q16(_mm256_max_ps(zero, _mm256_add_ps(_mm256_max_ps(_mm256_max_ps(AY, BY), CY), pad)));
+    const __m256 h = _mm256_max_ps(_mm256_max_ps(_mm256_mul_ps(sg, az), _mm256_mul_ps(sg, bz)), _mm256_mul_ps(sg, cz));
+    const __m256i dq = _mm256_slli_epi32(
+        _mm256_cvttps_epi32(_mm256_min_ps(dtop, _mm256_max_ps(zero, _mm256_mul_ps(_mm256_sub_ps(h, dlo), dscale)))),
+        kDepthShift);
+    const __m256i cx0 = _mm256_srli_epi32(X0, 4), cy0 = _mm256_srli_epi32(Y0, 4);
+    const __m256i cx1 = _mm256_min_epi32(_mm256_srli_epi32(X1, 4), nx1);
+    const __m256i cy1 = _mm256_min_epi32(_mm256_srli_epi32(Y1, 4), ny1);
+    const __m256i xh = _mm256_sub_epi32(f15, _mm256_min_epi32(_mm256_sub_epi32(X1, _mm256_slli_epi32(cx1, 4)), f15));
+    const __m256i yh = _mm256_sub_epi32(f15, _mm256_min_epi32(_mm256_sub_epi32(Y1, _mm256_slli_epi32(cy1, 4)), f15));
+    const __m256i lanes =
+        _mm256_or_si256(_mm256_or_si256(_mm256_and_si256(X0, f15), _mm256_slli_epi32(_mm256_and_si256(Y0, f15), 5)),
+                        _mm256_or_si256(_mm256_slli_epi32(xh, 10), _mm256_slli_epi32(yh, 15)));
+    const __m256 e0 = _mm256_castsi256_ps(_mm256_loadu_si256((const __m256i*)(b.id + i)));
+    const __m256 e1 = _mm256_castsi256_ps(_mm256_or_si256(dq, lanes));
+    const __m256 e2 = _mm256_castsi256_ps(_mm256_madd_epi16(_mm256_or_si256(cx0, _mm256_slli_epi32(cy0, 16)), rowmul));
+    const __m256 e3 = _mm256_castsi256_ps(_mm256_or_si256(_mm256_and_si256(_mm256_sub_epi32(cx1, cx0), lo16),
+                                                          _mm256_slli_epi32(_mm256_sub_epi32(cy1, cy0), 16)));
+    // a 4 x 4 transpose in each 128-bit half: record j of the half in r[j]
+    const __m256 t0 = _mm256_unpacklo_ps(e0, e1), t1 = _mm256_unpacklo_ps(e2, e3);
+    const __m256 t2 = _mm256_unpackhi_ps(e0, e1), t3 = _mm256_unpackhi_ps(e2, e3);
+    const __m256 r0 = _mm256_shuffle_ps(t0, t1, 0x44), r1 = _mm256_shuffle_ps(t0, t1, 0xEE);
+    const __m256 r2 = _mm256_shuffle_ps(t2, t3, 0x44), r3 = _mm256_shuffle_ps(t2, t3, 0xEE);
+    float* rec = (float*)(b.rec + i);
+    _mm256_storeu_ps(rec, _mm256_permute2f128_ps(r0, r1, 0x20));       // records i, i + 1
+    _mm256_storeu_ps(rec + 8, _mm256_permute2f128_ps(r2, r3, 0x20));   // i + 2, i + 3
+    _mm256_storeu_ps(rec + 16, _mm256_permute2f128_ps(r0, r1, 0x31));  // i + 4, i + 5
+    _mm256_storeu_ps(rec + 24, _mm256_permute2f128_ps(r2, r3, 0x31));  // i + 6, i + 7
+  }
+#undef SDPRT_LD
+#undef SDPRT_PROJ
+#undef SDPRT_Q16
+  return n8;
+}
+#endif
+
 // SDPRT_SCALAR_BOXES set (to anything but 0) places every box by the loop below, place_box, as a
 // build without SSE2 does: how the tests check that boxes4 writes the same records.
 bool scalar_boxes() {
@@ -220,7 +281,15 @@ void boxes(const BoxJob& b) {
   const float* bx = b.C[3]; const float* by = b.C[4]; const float* bz = b.C[5];
   const float* cx = b.C[6]; const float* cy = b.C[7]; const float* cz = b.C[8];
   auto q16 = [](float u) { return (uint32_t)(int32_t)min_(65535.f, u * kSub); };
-  for (int64_t i = scalar_boxes() ? 0 : boxes4(b); i < b.n; ++i) {
+  int64_t i0 = 0;
+  if (!scalar_boxes()) {
+#if defined(SDPRT_HIT8)
+    i0 = cpu_has_avx2() ? boxes8(b) : boxes4(b);
+#else
+    i0 = boxes4(b);
+#endif
+  }
+  for (int64_t i = i0; i < b.n; ++i) {
     const float AX = ((ax[i] - b.sx * az[i]) - b.x0) * b.inv, AY = ((ay[i] - b.sy * az[i]) - b.y0) * b.inv;
     const float BX = ((bx[i] - b.sx * bz[i]) - b.x0) * b.inv, BY = ((by[i] - b.sy * bz[i]) - b.y0) * b.inv;
     const float CX = ((cx[i] - b.sx * cz[i]) - b.x0) * b.inv, CY = ((cy[i] - b.sy * cz[i]) - b.y0) * b.inv;
