@@ -333,8 +333,11 @@ constexpr CompressLut<int64_t, 4> kCompress4_64{};  // four 64-bit lanes (receiv
 // 27-49 entries (spot, bunny, buddha-100k). The last 1-7 are a masked block below: taken in
 // run()'s loop, a branch each, they had cost buddha's whole bake 3-7%. (One loop for both, the
 // mask on every block, was no faster and spot ~1% slower.)
-__attribute__((target("avx2,popcnt"))) int scan_list_avx2(const Entry* L, uint32_t& e, uint32_t e1, uint32_t qbox,
+__attribute__((target("avx2,popcnt"))) int scan_list_avx2(const Entry* L, uint32_t& e_io, uint32_t e1, uint32_t qbox,
                                                           uint32_t qdepth, uint32_t* cand) {
+  // the position in a local: through the reference, which the stores to cand may alias, each
+  // block stored it and loaded it back, a chain through memory from block to block
+  uint32_t e = e_io;
   const __m256i flip = _mm256_set1_epi32(INT32_MIN);  // unsigned order by the signed compare
   const __m256i qd = _mm256_set1_epi32((int32_t)(qdepth ^ 0x80000000u));
   const __m256i qb = _mm256_set1_epi32((int32_t)qbox), m20 = _mm256_set1_epi32((int32_t)kBoxMask);
@@ -352,7 +355,7 @@ __attribute__((target("avx2,popcnt"))) int scan_list_avx2(const Entry* L, uint32
     _mm256_storeu_si256((__m256i*)(cand + nc), _mm256_permutevar8x32_epi32(tris, idx));
     nc += __builtin_popcount(keep);
     if (_mm256_movemask_ps(_mm256_castsi256_ps(behind))) {
-      e = e1;
+      e_io = e1;
       return nc;
     }
     e += 8;
@@ -372,6 +375,7 @@ __attribute__((target("avx2,popcnt"))) int scan_list_avx2(const Entry* L, uint32
     nc += __builtin_popcount(keep);
     e = e1;
   }
+  e_io = e;
   return nc;
 }
 #endif
