@@ -150,7 +150,7 @@ struct BoxJob {
 // not turn the selects into minps.) Returns how many triangles it did.
 // Placed here once, not unpacked from 16-bit corners in the count and again in the scatter: spot,
 // one thread, 21% fewer instructions in the sweep's own code (cachegrind), its binning 25 -> 23-24
-// ms (the scatter's time is in its stores, below).
+// ms (most of the scatter's time was a chain through memory: see its spare heads).
 int64_t boxes4(const BoxJob& b) {
   const int64_t n4 = b.n & ~int64_t(3);
   const __m128 sx = _mm_set1_ps(b.sx), sy = _mm_set1_ps(b.sy), sg = _mm_set1_ps(b.sign);
@@ -267,7 +267,7 @@ __attribute__((target("avx2"))) int64_t boxes8(const BoxJob& b) {
 #endif
 
 // SDPRT_SCALAR_BOXES set (to anything but 0) places every box by the loop below, place_box, as a
-// build without SSE2 does: how the tests check that boxes4 writes the same records.
+// build without SSE2 does: how the tests check that boxes8 and boxes4 write the same records.
 bool scalar_boxes() {
   static const bool yes = [] {
     const char* on = std::getenv("SDPRT_SCALAR_BOXES");
