@@ -143,6 +143,15 @@ def test_sweep_core_boundary_refuses_bad_input(t21):
         s.run(0, len(x) + 1)
     with pytest.raises(ValueError, match="bits: expected shape"):
         s.bits(np.zeros((2, 8), np.uint32))
+    # finite coordinates near FLT_MAX, whose sheared projection overflows float: refused (a
+    # grid of non-finite boxes would name cells outside the grid), for any cell size
+    huge = np.array([[-3e38, -3e38, -3e38], [3e38, -3e38, 3e38], [3e38, 3e38, -3e38], [0, 0, 3e38]], np.float32)
+    hf = np.array([[0, 1, 2], [0, 2, 3], [1, 2, 3]], np.int32)
+    hn = np.tile([0.0, 0.0, 1.0], (4, 1))
+    for cell in (0.0, 1.0):
+        h = _core.Sweep(huge, hf, huge, hn, x, np.inf, 1.0, cell, np.arange(4, dtype=np.int64), 2)
+        with pytest.raises(ValueError, match="too large"):
+            h.run(0, len(x), 2)
     # no triangles at all: every ray in front of its receiver is open
     e = _core.Sweep(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), v, n, x, np.inf, 1.0)
     st = e.run(0, len(x))

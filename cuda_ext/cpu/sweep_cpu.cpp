@@ -580,7 +580,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
   const int nt = thread_count(threads);
   while ((int)scratch_.size() < nt) scratch_.push_back(std::make_shared<SweepScratch>());
   // an exception cannot leave the parallel region: what went wrong is noted, and thrown after it
-  std::atomic<bool> too_many{false}, out_of_memory{false};
+  std::atomic<bool> too_many{false}, out_of_memory{false}, overflow{false};
 #pragma omp parallel num_threads(nt)
   {
     // kept from call to call (a bake calls ~8 times, for its progress bar): allocating and
@@ -638,10 +638,18 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
           x0 = xlo - 2 * pad;
           y0 = ylo - 2 * pad;
           inv = 1.f / c;
+          // every box and query below is (p - x0) * inv of a p within [x0, xhi + 2 pad]: finite
+          // where these are (near FLT_MAX the projection overflows, and NaN boxes would name no
+          // cell of the grid)
+          if (!(std::isfinite(xhi + 2 * pad - x0) && std::isfinite(yhi + 2 * pad - y0) && inv > 0.f)) break;
           nx = (int64_t)std::floor((double)(xhi + 2 * pad - x0) * inv) + 1;
           ny = (int64_t)std::floor((double)(yhi + 2 * pad - y0) * inv) + 1;
           if (nx * ny <= kMaxCells2D && nx <= kMaxCellsAxis && ny <= kMaxCellsAxis) break;
           c *= 1.5f;
+        }
+        if (!(std::isfinite(xhi + 2 * pad - x0) && std::isfinite(yhi + 2 * pad - y0) && inv > 0.f)) {
+          overflow = true;
+          continue;
         }
       }
       const int64_t ncell = any ? nx * ny : 0;
@@ -856,6 +864,9 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
   seconds_bin_ += bin_total;
   if (cancelled_) throw std::runtime_error("sweep: cancelled");
   if (out_of_memory) throw std::runtime_error("sweep: out of memory for a node's 2D grid");
+  if (overflow)
+    throw std::invalid_argument("sweep: the coordinates are too large: a node's projection of the vertices overflows "
+                                "float (|x| near 3.4e38); scale the mesh down (sdprt.visibility's bakes do)");
   if (too_many)
     throw std::invalid_argument("sweep: a node's 2D grid would hold 2^32 or more (cell, triangle) entries; "
                                 "use a larger cell_size, or the cpu backend");
