@@ -344,6 +344,31 @@ def test_a_cancel_token_stops_a_bake_running_on_another_thread():
     assert bits.any()
 
 
+def test_a_cell_far_below_the_extent_grows_to_a_grid_that_fits():
+    # A cell size 1e-30 against an extent of 1e23 (through the core, which takes coordinates as
+    # given): the cell grows until the node's grid fits. Its counts once overflowed int64 and
+    # wrapped into a one-cell grid that the boxes wrote outside of (a crash). The bits are brute
+    # force's.
+    from sdprt import _core
+
+    rng = np.random.default_rng(7)
+    v = (rng.normal(size=(38, 3)) * 1.36e23).astype(np.float32)
+    f = rng.integers(0, 38, size=(55, 3)).astype(np.int32)
+    n = rng.normal(size=(38, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    x = designs.load(9)[0][:4]  # four nodes: each grows to the largest grid, 2^22 cells
+    order = np.arange(38, dtype=np.int64)
+    for cell in (1e-30, 0.0):
+        s = _core.Sweep(v, f, v, n, x, np.inf, 1.0, cell, order, 2)
+        s.run(0, len(x), 2)
+        bits = np.zeros((38, (len(x) + 31) // 32), np.uint32)
+        s.bits(bits)
+        g = _core.Grid(v, f, None, 0.0, 2)
+        ref = np.zeros_like(bits)
+        _core.trace(g, v, n, x, ref, 0, 38, np.inf, 1.0, None, None, "brute", 2, order)
+        assert np.array_equal(bits, ref)
+
+
 def test_the_wide_box_passes_write_the_scalar_records(tmp_path):
     # The box pass places eight triangles at a time with AVX2, four in SSE2 (SDPRT_NO_AVX2): the
     # cells, spans, lanes and depth key of each record. SDPRT_SCALAR_BOXES makes every record come

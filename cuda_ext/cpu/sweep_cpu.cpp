@@ -642,9 +642,16 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
           // where these are (near FLT_MAX the projection overflows, and NaN boxes would name no
           // cell of the grid)
           if (!(std::isfinite(xhi + 2 * pad - x0) && std::isfinite(yhi + 2 * pad - y0) && inv > 0.f)) break;
-          nx = (int64_t)std::floor((double)(xhi + 2 * pad - x0) * inv) + 1;
-          ny = (int64_t)std::floor((double)(yhi + 2 * pad - y0) * inv) + 1;
-          if (nx * ny <= kMaxCells2D && nx <= kMaxCellsAxis && ny <= kMaxCellsAxis) break;
+          // in double until they are known to fit: a cell far smaller than the extent (a cell_size
+          // given, or a mean edge far below the padding of large coordinates) made counts past
+          // int64, and their product wrapped into a small grid
+          const double fx = std::floor((double)(xhi + 2 * pad - x0) * inv) + 1;
+          const double fy = std::floor((double)(yhi + 2 * pad - y0) * inv) + 1;
+          if (fx <= kMaxCellsAxis && fy <= kMaxCellsAxis && fx * fy <= (double)kMaxCells2D) {
+            nx = (int64_t)fx;
+            ny = (int64_t)fy;
+            break;
+          }
           c *= 1.5f;
         }
         if (!(std::isfinite(xhi + 2 * pad - x0) && std::isfinite(yhi + 2 * pad - y0) && inv > 0.f)) {
