@@ -317,6 +317,29 @@ def test_core_boundary_validates_without_python_front_end():
         _core.Grid(v, np.array([[0, 1, 2]], np.int32))
 
 
+@pytest.mark.parametrize("seed", [20, 21])
+def test_core_traces_origins_far_from_a_grid_of_tiny_cells(seed):
+    # Through the core, which takes coordinates and the offset scale as given: a mesh 1e-21 across
+    # whose rays start ~1e-5 away (offset scale 1), 2^50 cells of the grid from it. The near box
+    # around such an origin had wrapped to ~2^32 cells and was swept cell by cell (a hang); the
+    # cell coordinates now saturate far outside the grid. Every tracer gives brute force's bits.
+    from sdprt import _core
+
+    rng = np.random.default_rng(seed)
+    v = (rng.normal(size=(18, 3)) * 2.2e-22).astype(np.float32)
+    f = rng.integers(0, 18, size=(21, 3)).astype(np.int32)
+    n = rng.normal(size=(18, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    x, _ = designs.load(5)
+    order = np.arange(18, dtype=np.int64)
+    g = _core.Grid(v, f, None, 2.2e-22, 2)
+    out = {}
+    for method in ("grid", "beam", "brute"):
+        out[method] = np.zeros((18, 1), np.uint32)
+        _core.trace(g, v, n, x, out[method], 0, 18, 2.2e-25, 1.0, None, None, method, 2, order)
+    assert np.array_equal(out["grid"], out["brute"]) and np.array_equal(out["beam"], out["brute"])
+
+
 def test_bad_points_are_refused(tmp_path):
     m = trimesh.creation.icosphere(1)
     with pytest.raises(ValueError, match="unit vector"):

@@ -30,8 +30,13 @@ struct GridView {
 
 // Cell coordinate along one axis of a world coordinate.
 SDPRT_HD int cell_coord(float p, float origin, float inv_cell) {
-  const float f = (p - origin) * inv_cell;
-  // floor without calling into libm, valid for |f| < 2^31
+  float f = (p - origin) * inv_cell;
+  // saturated at +-2^30 cells, far outside any grid (at most 2^19 cells a side), so that the cast
+  // below is defined and a box of cells around the point stays small: a ray origin far from a
+  // grid of tiny cells had given a near box of ~2^32 cells, swept cell by cell (a hang). NaN -> 2^30.
+  f = f < 1073741824.f ? f : 1073741824.f;
+  f = f > -1073741824.f ? f : -1073741824.f;
+  // floor without calling into libm
   int i = (int)f;
   if ((float)i > f) --i;
   return i;
