@@ -82,9 +82,6 @@ SDPRT_HD float box_exit(const GridView& g, const int* lo, const int* hi, V3 org,
 }
 
 // Move to the cell of the point at parameter t (a jump over empty cells); false past the end.
-// Where that point rounds back into the current cell (an origin far from the grid against its
-// cells: org + dir t moves in steps coarser than a cell, and t + the jump may equal t), a plain
-// step instead, which always moves one cell: the jump alone had made no progress, for ever.
 SDPRT_HD bool dda_jump(const GridView& g, DdaState& s, V3 org, V3 dir, float t) {
   if (!(t <= s.t_end)) return false;
   int c[3];
@@ -101,7 +98,6 @@ SDPRT_HD bool dda_jump(const GridView& g, DdaState& s, V3 org, V3 dir, float t) 
       if (c[a] <= s.stop[a]) return false;
     }
   }
-  if (c[0] == s.c[0] && c[1] == s.c[1] && c[2] == s.c[2]) return dda_step(g, s, org);
   for (int a = 0; a < 3; ++a) s.c[a] = c[a];
   s.t = t;
   for (int a = 0; a < 3; ++a) s.next[a] = dda_next_t(g, s, org, a);
