@@ -207,7 +207,7 @@ int64_t boxes4(const BoxJob&) { return 0; }
 
 #if defined(SDPRT_HIT8)
 // boxes4 on eight lanes with AVX2 (where the processor has it, cpu_has_avx2): the same floats and
-// integers, eight records a step. Spot, one thread, 3 bakes: the box pass 18.5 -> 9.4 ms (an eight-
+// integers, eight records a step. Spot, one thread: the box pass 6.2 -> 3.1 ms a bake (an eight-
 // wide pass that left the cells to the count and scatter had gained only a few percent).
 __attribute__((target("avx2"))) int64_t boxes8(const BoxJob& b) {
   const int64_t n8 = b.n & ~int64_t(7);
@@ -687,7 +687,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
             // most triangles cover at most 2 x 2 cells: counted without branching on how many, 0
             // added to a cell it does not cover. (Three spare counters, one for each cell not
             // covered, made a chain through memory, each load waiting on the store of the triangle
-            // just before: spot, one thread, the count 13.0-13.9 -> 10.8-11.1 ms without them.)
+            // just before: spot, one thread, the count 4.3-4.6 -> 3.6-3.7 ms a bake without them.)
             const uint32_t ox = r.dx > 0, oy = r.dy > 0;
             const size_t c00 = r.c00;
             cnt[c00] += 1;
