@@ -474,7 +474,8 @@ def test_long_slanted_triangles_bin_into_every_cell_they_overlap(seed):
 
 
 def test_tracer_inputs_are_unit_exponent_and_device_coordinates():
-    # tracer_inputs computes both in fewer passes; its numbers must be theirs, bit for bit
+    # tracer_inputs' centre comes from box_center (per column); its numbers must be those of the
+    # axis-0 definition of the centre through unit_exponent and device_coordinates, bit for bit
     rng = np.random.default_rng(4)
     base = rng.normal(size=(2000, 3))
     cases = [base, base * 1e-4 + 1e4, base * 1e4, base * 1e-30, np.zeros((5, 3)), np.array([[1.0, 2.0, 3.0]]),

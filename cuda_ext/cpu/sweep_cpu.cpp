@@ -632,6 +632,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
       int64_t nx = 1, ny = 1;
       float x0 = 0.f, y0 = 0.f, inv = 1.f, pad = pad0;
       const bool any = nf > 0 && xlo <= xhi;
+      bool overflows = false;
       if (any) {
         for (;;) {
           pad = max_(c * (1.f / 64.f), M * (1.f / 65536.f));
@@ -641,7 +642,8 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
           // every box and query below is (p - x0) * inv of a p within [x0, xhi + 2 pad]: finite
           // where these are (near FLT_MAX the projection overflows, and NaN boxes would name no
           // cell of the grid)
-          if (!(std::isfinite(xhi + 2 * pad - x0) && std::isfinite(yhi + 2 * pad - y0) && inv > 0.f)) break;
+          overflows = !(std::isfinite(xhi + 2 * pad - x0) && std::isfinite(yhi + 2 * pad - y0) && inv > 0.f);
+          if (overflows) break;
           // in double until they are known to fit: a cell far smaller than the extent (a cell_size
           // given, or a mean edge far below the padding of large coordinates) made counts past
           // int64, and their product wrapped into a small grid
@@ -654,7 +656,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
           }
           c *= 1.5f;
         }
-        if (!(std::isfinite(xhi + 2 * pad - x0) && std::isfinite(yhi + 2 * pad - y0) && inv > 0.f)) {
+        if (overflows) {
           overflow = true;
           continue;
         }
