@@ -20,6 +20,7 @@ set(SDPRT_CPU_SOURCES
   cuda_ext/cpu/beam_cpu.cpp
   cuda_ext/cpu/bindings.cpp
   cuda_ext/cpu/grid_cpu.cpp
+  cuda_ext/cpu/memory_cpu.cpp
   cuda_ext/cpu/normals_cpu.cpp
   cuda_ext/cpu/order_cpu.cpp
   cuda_ext/cpu/retrace_rule_cpu.cpp

@@ -340,6 +340,31 @@ def test_core_traces_origins_far_from_a_grid_of_tiny_cells(seed):
     assert np.array_equal(out["grid"], out["brute"]) and np.array_equal(out["beam"], out["brute"])
 
 
+@pytest.mark.parametrize("backend", ["cpu", "sweep"])
+def test_a_grid_past_the_memory_available_is_refused(backend, monkeypatch):
+    # Two triangles over the unit square at a 1/800 cell: ~1.3M (cell, triangle) entries in the
+    # hash grid, ~1.3M a node in the sweep's 2D grids. Past the memory available (here a limit
+    # of 1 MB) the core refuses before it allocates, naming the grid and the remedy: Linux would
+    # grant the allocation and kill the process when its pages are touched. Under the limit the
+    # same bake runs, and its bits are brute force's.
+    x, w = designs.load(5)
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)
+    f = np.array([[0, 1, 2], [1, 3, 2]])
+    n = np.tile([0.0, 0.0, 1.0], (4, 1))
+    monkeypatch.setenv("SDPRT_MEMORY_LIMIT", "1M")
+    what = "a grid of" if backend == "cpu" else "the sweep's 2D grids"
+    with pytest.raises(ValueError, match=f"{what} .* would need about .* more than the 1.0 MB of memory available "
+                                         r"\(SDPRT_MEMORY_LIMIT\); .*larger cell"):
+        V.bake(v, f, n, x, w, backend=backend, cell_size=1 / 800, threads=2)
+    monkeypatch.setenv("SDPRT_MEMORY_LIMIT", "1G")
+    r = V.bake(v, f, n, x, w, backend=backend, cell_size=1 / 800, threads=2)
+    assert r.stats["grid_entries"] > 1_000_000
+    assert np.array_equal(r.bits, V.bake(v, f, n, x, w, backend="brute").bits)
+    monkeypatch.setenv("SDPRT_MEMORY_LIMIT", "lots")
+    with pytest.raises(ValueError, match="SDPRT_MEMORY_LIMIT=lots is not a size"):
+        V.bake(v, f, n, x, w, backend=backend, cell_size=1 / 800)
+
+
 def test_bad_points_are_refused(tmp_path):
     m = trimesh.creation.icosphere(1)
     with pytest.raises(ValueError, match="unit vector"):

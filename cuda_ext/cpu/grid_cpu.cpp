@@ -1,5 +1,7 @@
 #include "grid_cpu.h"
 
+#include "memory_cpu.h"
+
 #include <omp.h>
 
 #include <algorithm>
@@ -131,7 +133,8 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   origin_ = bl;
   for (int a = 0; a < 3; ++a) {
     if ((double)(bh[a] - bl[a]) / cell_ > kMaxCellsPerAxis)
-      throw std::invalid_argument("cell size " + fmt_g(cell_) + " is too small for the extent of the mesh (" +
+      // (no value of the cell here: the Python bakes give the core a mesh scaled by a power of two)
+      throw std::invalid_argument("the cell size is too small for the extent of the mesh (" +
                                   fmt_g((double)(bh[a] - bl[a]) / cell_) + " cells along an axis; at most 2^19)");
   }
 
@@ -166,6 +169,9 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   }
   const uint64_t n_entries = offset[n_faces];
   if (n_entries > 0xffffffffull) throw std::invalid_argument("grid would hold more than 2^32 entries; choose a larger cell size");
+  // the sorted pairs, the pool and the runs' starts (at most one in four entries begins a cell)
+  require_memory(n_entries * (sizeof(KeyTri) + sizeof(uint32_t) + 2), "a grid of " + std::to_string(n_entries) +
+                 " (cell, triangle) entries", "choose a larger cell size");
   std::vector<KeyTri> pairs(n_entries);
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int64_t t = 0; t < n_faces; ++t) {
@@ -187,6 +193,8 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   run_begin.push_back(n_entries);
   n_cells_ = n_cells;
   mask_ = (uint32_t)(next_pow2(2 * n_cells + 1) - 1);
+  require_memory(((uint64_t)mask_ + 1) * (sizeof(uint64_t) + 3 * sizeof(uint32_t)), "the hash table of " +
+                 std::to_string(n_cells) + " occupied cells", "choose a larger cell size");
   keys_.assign((size_t)mask_ + 1, kEmptyKey);
   start_.assign((size_t)mask_ + 1, 0);
   count_.assign((size_t)mask_ + 1, 0);

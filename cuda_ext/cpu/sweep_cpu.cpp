@@ -1,6 +1,7 @@
 #include "sweep_cpu.h"
 
 #include "hit4_cpu.h"
+#include "memory_cpu.h"
 #include "order_cpu.h"
 
 #include <omp.h>
@@ -581,6 +582,8 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
   while ((int)scratch_.size() < nt) scratch_.push_back(std::make_shared<SweepScratch>());
   // an exception cannot leave the parallel region: what went wrong is noted, and thrown after it
   std::atomic<bool> too_many{false}, out_of_memory{false}, overflow{false};
+  std::string memory_why;  // a node's lists refused for want of memory (memory_cpu.h)
+  const uint64_t avail = memory_available();  // here: it throws on a bad SDPRT_MEMORY_LIMIT
 #pragma omp parallel num_threads(nt)
   {
     // kept from call to call (a bake calls ~8 times, for its progress bar): allocating and
@@ -711,7 +714,20 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
         const size_t n_entries = s.start[ncell];
         for (int j = 0; j < kSpareHeads; ++j) s.start[spare + j] = (uint32_t)n_entries;  // now heads at the spare slot
         // + a slot for the writes not kept, and 7 for a scan's last block to read past the end
-        if (s.entries.size() < n_entries + 8) s.entries.resize(n_entries + 8);
+        if (s.entries.size() < n_entries + 8) {
+          // every thread holds a node's lists: each may take its share of what is free
+          const std::string why = memory_refusal(
+              (uint64_t)(n_entries + 8) * sizeof(Entry) * (uint64_t)nt, avail,
+              "the sweep's 2D grids (" + std::to_string(n_entries) + " (cell, triangle) entries a node, " +
+                  std::to_string(nt) + " thread(s))",
+              "use a larger cell_size or fewer threads");
+          if (!why.empty()) {
+#pragma omp critical(sdprt_sweep_memory)
+            memory_why = why;
+            continue;
+          }
+          s.entries.resize(n_entries + 8);
+        }
         my_entries += (int64_t)n_entries;
         // `start` is left holding each cell's end, and the cell before's end is its start
         uint32_t* head = s.start.data();
@@ -873,6 +889,7 @@ TraceStats HostSweep::run(int k0, int k1, int threads) {
   seconds_bin_ += bin_total;
   if (cancelled_) throw std::runtime_error("sweep: cancelled");
   if (out_of_memory) throw std::runtime_error("sweep: out of memory for a node's 2D grid");
+  if (!memory_why.empty()) throw std::invalid_argument("sweep: " + memory_why);
   if (overflow)
     throw std::invalid_argument("sweep: the coordinates are too large: a node's projection of the vertices overflows "
                                 "float (|x| near 3.4e38); scale the mesh down (sdprt.visibility's bakes do)");
