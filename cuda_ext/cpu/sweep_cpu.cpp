@@ -144,55 +144,60 @@ struct BoxJob {
 };
 
 #if defined(__SSE2__)
-// Four triangles at a time, the same floats as the loop in boxes(): minps and maxps are min_ and
-// max_ exactly (a < b ? a : b, a > b ? a : b), and truncation of these non-negative values is the
-// same cvttps; then place_box's integers on lanes (pmaddwd forms cy0 nx + cx0 from 16-bit halves:
-// both at most 4095). (The compiler does not vectorize the plain loop: with trapping math it may
-// not turn the selects into minps.) Returns how many triangles it did.
-// Placed here once, not unpacked from 16-bit corners in the count and again in the scatter: spot,
-// one thread, 21% fewer instructions in the sweep's own code (cachegrind), its binning 25 -> 23-24
-// ms (most of the scatter's time was a chain through memory: see its spare heads).
+// The box pass on lanes, once for four (SSE2) and eight (AVX2): F is __m128 or __m256 and I the
+// integer vector of its width, whose operators (GCC's vector extensions) are the instructions of
+// the loop in boxes(): mulps and subps round as the scalar ops do, a < b ? a : b is minps, that is
+// min_, exactly (a > b ? a : b is maxps), and the conversion of these non-negative values is the
+// same cvttps truncation; then place_box's integers (c00 = cy0 nx + cx0 with cx0, nx < 4096). In:
+// the nine corner coordinates of each lane's triangle; out: each lane's w, c00 and dx | dy << 16.
+// Always inlined, so that it is compiled for its caller's instruction set (boxes8's AVX2), as
+// hit4_cpu.h's woop_lanes is. (The compiler does not vectorize the plain loop: with trapping math
+// it may not turn the selects into minps.)
+template <class F, class I>
+__attribute__((always_inline)) inline void box_lanes_of(const F* c, const BoxJob& b, I* w, I* c00, I* dxy) {
+  const F zero = F{};
+  const I izero = I{};
+  const F sx = b.sx - zero, sy = b.sy - zero, sg = b.sign - zero, x0 = b.x0 - zero, y0 = b.y0 - zero;
+  const F inv = b.inv - zero, pad = b.padc - zero, sub = kSub - zero, top = 65535.f - zero, dtop = 4095.f - zero;
+  const F dlo = b.g.depth_q.lo - zero, dscale = b.g.depth_q.scale - zero;
+  const I nx = b.g.nx + izero, nx1 = b.g.nx1 + izero, ny1 = b.g.ny1 + izero, f15 = 15 + izero;
+  const F AX = ((c[0] - sx * c[2]) - x0) * inv, AY = ((c[1] - sy * c[2]) - y0) * inv;
+  const F BX = ((c[3] - sx * c[5]) - x0) * inv, BY = ((c[4] - sy * c[5]) - y0) * inv;
+  const F CX = ((c[6] - sx * c[8]) - x0) * inv, CY = ((c[7] - sy * c[8]) - y0) * inv;
+  const F mnx0 = AX < BX ? AX : BX, mnx = mnx0 < CX ? mnx0 : CX, mxx0 = AX > BX ? AX : BX, mxx = mxx0 > CX ? mxx0 : CX;
+  const F mny0 = AY < BY ? AY : BY, mny = mny0 < CY ? mny0 : CY, mxy0 = AY > BY ? AY : BY, mxy = mxy0 > CY ? mxy0 : CY;
+  const F u0 = mnx - pad, u1 = mxx + pad, v0 = mny - pad, v1 = mxy + pad;
+  // max_(0, .), then min_(65535, . * kSub), truncated: q16 of boxes()
+  const F qx0 = (zero > u0 ? zero : u0) * sub, qx1 = (zero > u1 ? zero : u1) * sub;
+  const F qy0 = (zero > v0 ? zero : v0) * sub, qy1 = (zero > v1 ? zero : v1) * sub;
+  const I X0 = __builtin_convertvector(top < qx0 ? top : qx0, I), X1 = __builtin_convertvector(top < qx1 ? top : qx1, I);
+  const I Y0 = __builtin_convertvector(top < qy0 ? top : qy0, I), Y1 = __builtin_convertvector(top < qy1 ? top : qy1, I);
+  const F ha = sg * c[2], hb = sg * c[5], hc = sg * c[8];
+  const F h0 = ha > hb ? ha : hb, h = h0 > hc ? h0 : hc;
+  const F dh = (h - dlo) * dscale, dh0 = zero > dh ? zero : dh;
+  const I dq = __builtin_convertvector(dtop < dh0 ? dtop : dh0, I) << kDepthShift;
+  const I cx0 = X0 >> 4, cy0 = Y0 >> 4, X1c = X1 >> 4, Y1c = Y1 >> 4;
+  const I cx1 = nx1 < X1c ? nx1 : X1c, cy1 = ny1 < Y1c ? ny1 : Y1c;
+  const I xr = X1 - (cx1 << 4), yr = Y1 - (cy1 << 4);
+  const I xh = f15 - (f15 < xr ? f15 : xr), yh = f15 - (f15 < yr ? f15 : yr);
+  *w = dq | ((X0 & f15) | ((Y0 & f15) << 5) | (xh << 10) | (yh << 15));
+  *c00 = cy0 * nx + cx0;
+  *dxy = ((cx1 - cx0) & 0xFFFF) | ((cy1 - cy0) << 16);
+}
+
+// Four triangles at a time. Placed here once, not unpacked from 16-bit corners in the count and
+// again in the scatter: spot, one thread, 21% fewer instructions in the sweep's own code
+// (cachegrind), its binning 25 -> 23-24 ms (most of the scatter's time was a chain through memory:
+// see its spare heads). Returns how many triangles it did.
 int64_t boxes4(const BoxJob& b) {
   const int64_t n4 = b.n & ~int64_t(3);
-  const __m128 sx = _mm_set1_ps(b.sx), sy = _mm_set1_ps(b.sy), sg = _mm_set1_ps(b.sign);
-  const __m128 x0 = _mm_set1_ps(b.x0), y0 = _mm_set1_ps(b.y0), inv = _mm_set1_ps(b.inv);
-  const __m128 pad = _mm_set1_ps(b.padc), zero = _mm_setzero_ps(), sub = _mm_set1_ps(kSub);
-  const __m128 top = _mm_set1_ps(65535.f), dtop = _mm_set1_ps(4095.f);
-  const __m128 dlo = _mm_set1_ps(b.g.depth_q.lo), dscale = _mm_set1_ps(b.g.depth_q.scale);
-  const __m128i nx1 = _mm_set1_epi32(b.g.nx1), ny1 = _mm_set1_epi32(b.g.ny1), f15 = _mm_set1_epi32(15);
-  const __m128i rowmul = _mm_set1_epi32(1 | b.g.nx << 16), lo16 = _mm_set1_epi32(0xFFFF);
-  auto ld = [&](int j, int64_t i) { return _mm_loadu_ps(b.C[j] + i); };
-  auto proj = [&](__m128 u, __m128 z, __m128 s, __m128 o) {
-    return _mm_mul_ps(_mm_sub_ps(_mm_sub_ps(u, _mm_mul_ps(s, z)), o), inv);
-  };
-  auto q16 = [&](__m128 u) { return _mm_cvttps_epi32(_mm_min_ps(top, _mm_mul_ps(u, sub))); };
-  auto min_i = [](__m128i a, __m128i c) {  // min_(c, a) = c < a ? c : a, SSE2 has no pminsd
-    const __m128i m = _mm_cmpgt_epi32(a, c);
-    return _mm_or_si128(_mm_and_si128(m, c), _mm_andnot_si128(m, a));
-  };
   for (int64_t i = 0; i < n4; i += 4) {
-    const __m128 az = ld(2, i), bz = ld(5, i), cz = ld(8, i);
-    const __m128 AX = proj(ld(0, i), az, sx, x0), AY = proj(ld(1, i), az, sy, y0);
-    const __m128 BX = proj(ld(3, i), bz, sx, x0), BY = proj(ld(4, i), bz, sy, y0);
-    const __m128 CX = proj(ld(6, i), cz, sx, x0), CY = proj(ld(7, i), cz, sy, y0);
-    const __m128i X0 = q16(_mm_max_ps(zero, _mm_sub_ps(_mm_min_ps(_mm_min_ps(AX, BX), CX), pad)));
-    const __m128i X1 = q16(_mm_max_ps(zero, _mm_add_ps(_mm_max_ps(_mm_max_ps(AX, BX), CX), pad)));
-    const __m128i Y0 = q16(_mm_max_ps(zero, _mm_sub_ps(_mm_min_ps(_mm_min_ps(AY, BY), CY), pad)));
-    const __m128i Y1 = q16(_mm_max_ps(zero, _mm_add_ps(_mm_max_ps(_mm_max_ps(AY, BY), CY), pad)));
-    const __m128 h = _mm_max_ps(_mm_max_ps(_mm_mul_ps(sg, az), _mm_mul_ps(sg, bz)), _mm_mul_ps(sg, cz));
-    const __m128i dq = _mm_slli_epi32(
-        _mm_cvttps_epi32(_mm_min_ps(dtop, _mm_max_ps(zero, _mm_mul_ps(_mm_sub_ps(h, dlo), dscale)))), kDepthShift);
-    const __m128i cx0 = _mm_srli_epi32(X0, 4), cy0 = _mm_srli_epi32(Y0, 4);
-    const __m128i cx1 = min_i(_mm_srli_epi32(X1, 4), nx1), cy1 = min_i(_mm_srli_epi32(Y1, 4), ny1);
-    const __m128i xh = _mm_sub_epi32(f15, min_i(_mm_sub_epi32(X1, _mm_slli_epi32(cx1, 4)), f15));
-    const __m128i yh = _mm_sub_epi32(f15, min_i(_mm_sub_epi32(Y1, _mm_slli_epi32(cy1, 4)), f15));
-    const __m128i lanes = _mm_or_si128(_mm_or_si128(_mm_and_si128(X0, f15), _mm_slli_epi32(_mm_and_si128(Y0, f15), 5)),
-                                       _mm_or_si128(_mm_slli_epi32(xh, 10), _mm_slli_epi32(yh, 15)));
+    __m128 col[9];
+    for (int j = 0; j < 9; ++j) col[j] = _mm_loadu_ps(b.C[j] + i);
+    __v4si w, c00, dxy;
+    box_lanes_of<__m128, __v4si>(col, b, &w, &c00, &dxy);
     __m128 e0 = _mm_castsi128_ps(_mm_loadu_si128((const __m128i*)(b.id + i)));
-    __m128 e1 = _mm_castsi128_ps(_mm_or_si128(dq, lanes));
-    __m128 e2 = _mm_castsi128_ps(_mm_madd_epi16(_mm_or_si128(cx0, _mm_slli_epi32(cy0, 16)), rowmul));
-    __m128 e3 = _mm_castsi128_ps(_mm_or_si128(_mm_and_si128(_mm_sub_epi32(cx1, cx0), lo16),
-                                              _mm_slli_epi32(_mm_sub_epi32(cy1, cy0), 16)));
+    __m128 e1 = (__m128)w, e2 = (__m128)c00, e3 = (__m128)dxy;
     _MM_TRANSPOSE4_PS(e0, e1, e2, e3);  // four TriBox records: tri, w, c00, dx | dy << 16
     float* rec = (float*)(b.rec + i);
     _mm_storeu_ps(rec, e0);
@@ -207,48 +212,18 @@ int64_t boxes4(const BoxJob&) { return 0; }
 #endif
 
 #if defined(SDPRT_HIT8)
-// boxes4 on eight lanes with AVX2 (where the processor has it, cpu_has_avx2): the same floats and
-// integers, eight records a step. Spot, one thread: the box pass 6.2 -> 3.1 ms a bake (an eight-
-// wide pass that left the cells to the count and scatter had gained only a few percent).
+// Eight at a time with AVX2 (where the processor has it, cpu_has_avx2). Spot, one thread: the box
+// pass 6.2 -> 3.1 ms a bake (an eight-wide pass that left the cells to the count and scatter had
+// gained only a few percent).
 __attribute__((target("avx2"))) int64_t boxes8(const BoxJob& b) {
   const int64_t n8 = b.n & ~int64_t(7);
-  const __m256 sx = _mm256_set1_ps(b.sx), sy = _mm256_set1_ps(b.sy), sg = _mm256_set1_ps(b.sign);
-  const __m256 x0 = _mm256_set1_ps(b.x0), y0 = _mm256_set1_ps(b.y0), inv = _mm256_set1_ps(b.inv);
-  const __m256 pad = _mm256_set1_ps(b.padc), zero = _mm256_setzero_ps(), sub = _mm256_set1_ps(kSub);
-  const __m256 top = _mm256_set1_ps(65535.f), dtop = _mm256_set1_ps(4095.f);
-  const __m256 dlo = _mm256_set1_ps(b.g.depth_q.lo), dscale = _mm256_set1_ps(b.g.depth_q.scale);
-  const __m256i nx1 = _mm256_set1_epi32(b.g.nx1), ny1 = _mm256_set1_epi32(b.g.ny1), f15 = _mm256_set1_epi32(15);
-  const __m256i rowmul = _mm256_set1_epi32(1 | b.g.nx << 16), lo16 = _mm256_set1_epi32(0xFFFF);
-  // (macros: a lambda here would not be compiled for AVX2)
-#define SDPRT_LD(j) _mm256_loadu_ps(b.C[j] + i)
-#define SDPRT_PROJ(u, z, s, o) _mm256_mul_ps(_mm256_sub_ps(_mm256_sub_ps(u, _mm256_mul_ps(s, z)), o), inv)
-#define SDPRT_Q16(u) _mm256_cvttps_epi32(_mm256_min_ps(top, _mm256_mul_ps(u, sub)))
   for (int64_t i = 0; i < n8; i += 8) {
-    const __m256 az = SDPRT_LD(2), bz = SDPRT_LD(5), cz = SDPRT_LD(8);
-    const __m256 AX = SDPRT_PROJ(SDPRT_LD(0), az, sx, x0), AY = SDPRT_PROJ(SDPRT_LD(1), az, sy, y0);
-    const __m256 BX = SDPRT_PROJ(SDPRT_LD(3), bz, sx, x0), BY = SDPRT_PROJ(SDPRT_LD(4), bz, sy, y0);
-    const __m256 CX = SDPRT_PROJ(SDPRT_LD(6), cz, sx, x0), CY = SDPRT_PROJ(SDPRT_LD(7), cz, sy, y0);
-    const __m256i X0 = SDPRT_Q16(_mm256_max_ps(zero, _mm256_sub_ps(_mm256_min_ps(_mm256_min_ps(AX, BX), CX), pad)));
-    const __m256i X1 = SDPRT_Q16(_mm256_max_ps(zero, _mm256_add_ps(_mm256_max_ps(_mm256_max_ps(AX, BX), CX), pad)));
-    const __m256i Y0 = SDPRT_Q16(_mm256_max_ps(zero, _mm256_sub_ps(_mm256_min_ps(_mm256_min_ps(AY, BY), CY), pad)));
-    const __m256i Y1 = SDPRT_Q16(_mm256_max_ps(zero, _mm256_add_ps(_mm256_max_ps(_mm256_max_ps(AY, BY), CY), pad)));
-    const __m256 h = _mm256_max_ps(_mm256_max_ps(_mm256_mul_ps(sg, az), _mm256_mul_ps(sg, bz)), _mm256_mul_ps(sg, cz));
-    const __m256i dq = _mm256_slli_epi32(
-        _mm256_cvttps_epi32(_mm256_min_ps(dtop, _mm256_max_ps(zero, _mm256_mul_ps(_mm256_sub_ps(h, dlo), dscale)))),
-        kDepthShift);
-    const __m256i cx0 = _mm256_srli_epi32(X0, 4), cy0 = _mm256_srli_epi32(Y0, 4);
-    const __m256i cx1 = _mm256_min_epi32(_mm256_srli_epi32(X1, 4), nx1);
-    const __m256i cy1 = _mm256_min_epi32(_mm256_srli_epi32(Y1, 4), ny1);
-    const __m256i xh = _mm256_sub_epi32(f15, _mm256_min_epi32(_mm256_sub_epi32(X1, _mm256_slli_epi32(cx1, 4)), f15));
-    const __m256i yh = _mm256_sub_epi32(f15, _mm256_min_epi32(_mm256_sub_epi32(Y1, _mm256_slli_epi32(cy1, 4)), f15));
-    const __m256i lanes =
-        _mm256_or_si256(_mm256_or_si256(_mm256_and_si256(X0, f15), _mm256_slli_epi32(_mm256_and_si256(Y0, f15), 5)),
-                        _mm256_or_si256(_mm256_slli_epi32(xh, 10), _mm256_slli_epi32(yh, 15)));
+    __m256 col[9];
+    for (int j = 0; j < 9; ++j) col[j] = _mm256_loadu_ps(b.C[j] + i);
+    __v8si w, c00, dxy;
+    box_lanes_of<__m256, __v8si>(col, b, &w, &c00, &dxy);
     const __m256 e0 = _mm256_castsi256_ps(_mm256_loadu_si256((const __m256i*)(b.id + i)));
-    const __m256 e1 = _mm256_castsi256_ps(_mm256_or_si256(dq, lanes));
-    const __m256 e2 = _mm256_castsi256_ps(_mm256_madd_epi16(_mm256_or_si256(cx0, _mm256_slli_epi32(cy0, 16)), rowmul));
-    const __m256 e3 = _mm256_castsi256_ps(_mm256_or_si256(_mm256_and_si256(_mm256_sub_epi32(cx1, cx0), lo16),
-                                                          _mm256_slli_epi32(_mm256_sub_epi32(cy1, cy0), 16)));
+    const __m256 e1 = (__m256)w, e2 = (__m256)c00, e3 = (__m256)dxy;
     // a 4 x 4 transpose in each 128-bit half: record j of the half in r[j]
     const __m256 t0 = _mm256_unpacklo_ps(e0, e1), t1 = _mm256_unpacklo_ps(e2, e3);
     const __m256 t2 = _mm256_unpackhi_ps(e0, e1), t3 = _mm256_unpackhi_ps(e2, e3);
@@ -260,9 +235,6 @@ __attribute__((target("avx2"))) int64_t boxes8(const BoxJob& b) {
     _mm256_storeu_ps(rec + 16, _mm256_permute2f128_ps(r0, r1, 0x31));  // i + 4, i + 5
     _mm256_storeu_ps(rec + 24, _mm256_permute2f128_ps(r2, r3, 0x31));  // i + 6, i + 7
   }
-#undef SDPRT_LD
-#undef SDPRT_PROJ
-#undef SDPRT_Q16
   return n8;
 }
 #endif
