@@ -153,12 +153,20 @@ struct BoxJob {
 // Always inlined, so that it is compiled for its caller's instruction set (boxes8's AVX2), as
 // hit4_cpu.h's woop_lanes is. (The compiler does not vectorize the plain loop: with trapping math
 // it may not turn the selects into minps.)
+// v, which the optimizer cannot see through: with a literal bound (0, 65535, 4095) GCC compiles
+// the selects on lanes as a compare and a blend, not as minps and maxps (the box pass ~10% slower)
+inline float opaque(float v) {
+  __asm__("" : "+x"(v));
+  return v;
+}
+
 template <class F, class I>
 __attribute__((always_inline)) inline void box_lanes_of(const F* c, const BoxJob& b, I* w, I* c00, I* dxy) {
   const F zero = F{};
   const I izero = I{};
   const F sx = b.sx - zero, sy = b.sy - zero, sg = b.sign - zero, x0 = b.x0 - zero, y0 = b.y0 - zero;
-  const F inv = b.inv - zero, pad = b.padc - zero, sub = kSub - zero, top = 65535.f - zero, dtop = 4095.f - zero;
+  const F inv = b.inv - zero, pad = b.padc - zero, sub = kSub - zero;
+  const F lo = opaque(0.f) - zero, top = opaque(65535.f) - zero, dtop = opaque(4095.f) - zero;
   const F dlo = b.g.depth_q.lo - zero, dscale = b.g.depth_q.scale - zero;
   const I nx = b.g.nx + izero, nx1 = b.g.nx1 + izero, ny1 = b.g.ny1 + izero, f15 = 15 + izero;
   const F AX = ((c[0] - sx * c[2]) - x0) * inv, AY = ((c[1] - sy * c[2]) - y0) * inv;
@@ -168,13 +176,13 @@ __attribute__((always_inline)) inline void box_lanes_of(const F* c, const BoxJob
   const F mny0 = AY < BY ? AY : BY, mny = mny0 < CY ? mny0 : CY, mxy0 = AY > BY ? AY : BY, mxy = mxy0 > CY ? mxy0 : CY;
   const F u0 = mnx - pad, u1 = mxx + pad, v0 = mny - pad, v1 = mxy + pad;
   // max_(0, .), then min_(65535, . * kSub), truncated: q16 of boxes()
-  const F qx0 = (zero > u0 ? zero : u0) * sub, qx1 = (zero > u1 ? zero : u1) * sub;
-  const F qy0 = (zero > v0 ? zero : v0) * sub, qy1 = (zero > v1 ? zero : v1) * sub;
+  const F qx0 = (lo > u0 ? lo : u0) * sub, qx1 = (lo > u1 ? lo : u1) * sub;
+  const F qy0 = (lo > v0 ? lo : v0) * sub, qy1 = (lo > v1 ? lo : v1) * sub;
   const I X0 = __builtin_convertvector(top < qx0 ? top : qx0, I), X1 = __builtin_convertvector(top < qx1 ? top : qx1, I);
   const I Y0 = __builtin_convertvector(top < qy0 ? top : qy0, I), Y1 = __builtin_convertvector(top < qy1 ? top : qy1, I);
   const F ha = sg * c[2], hb = sg * c[5], hc = sg * c[8];
   const F h0 = ha > hb ? ha : hb, h = h0 > hc ? h0 : hc;
-  const F dh = (h - dlo) * dscale, dh0 = zero > dh ? zero : dh;
+  const F dh = (h - dlo) * dscale, dh0 = lo > dh ? lo : dh;
   const I dq = __builtin_convertvector(dtop < dh0 ? dtop : dh0, I) << kDepthShift;
   const I cx0 = X0 >> 4, cy0 = Y0 >> 4, X1c = X1 >> 4, Y1c = Y1 >> 4;
   const I cx1 = nx1 < X1c ? nx1 : X1c, cy1 = ny1 < Y1c ? ny1 : Y1c;
@@ -191,11 +199,13 @@ __attribute__((always_inline)) inline void box_lanes_of(const F* c, const BoxJob
 // see its spare heads). Returns how many triangles it did.
 int64_t boxes4(const BoxJob& b) {
   const int64_t n4 = b.n & ~int64_t(3);
+  // a copy whose fields the stores to b.rec cannot alias: its constants stay out of the loop
+  const BoxJob job = b;
   for (int64_t i = 0; i < n4; i += 4) {
     __m128 col[9];
     for (int j = 0; j < 9; ++j) col[j] = _mm_loadu_ps(b.C[j] + i);
     __v4si w, c00, dxy;
-    box_lanes_of<__m128, __v4si>(col, b, &w, &c00, &dxy);
+    box_lanes_of<__m128, __v4si>(col, job, &w, &c00, &dxy);
     __m128 e0 = _mm_castsi128_ps(_mm_loadu_si128((const __m128i*)(b.id + i)));
     __m128 e1 = (__m128)w, e2 = (__m128)c00, e3 = (__m128)dxy;
     _MM_TRANSPOSE4_PS(e0, e1, e2, e3);  // four TriBox records: tri, w, c00, dx | dy << 16
@@ -217,11 +227,12 @@ int64_t boxes4(const BoxJob&) { return 0; }
 // gained only a few percent).
 __attribute__((target("avx2"))) int64_t boxes8(const BoxJob& b) {
   const int64_t n8 = b.n & ~int64_t(7);
+  const BoxJob job = b;  // as in boxes4
   for (int64_t i = 0; i < n8; i += 8) {
     __m256 col[9];
     for (int j = 0; j < 9; ++j) col[j] = _mm256_loadu_ps(b.C[j] + i);
     __v8si w, c00, dxy;
-    box_lanes_of<__m256, __v8si>(col, b, &w, &c00, &dxy);
+    box_lanes_of<__m256, __v8si>(col, job, &w, &c00, &dxy);
     const __m256 e0 = _mm256_castsi256_ps(_mm256_loadu_si256((const __m256i*)(b.id + i)));
     const __m256 e1 = (__m256)w, e2 = (__m256)c00, e3 = (__m256)dxy;
     // a 4 x 4 transpose in each 128-bit half: record j of the half in r[j]
