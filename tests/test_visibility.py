@@ -365,6 +365,26 @@ def test_a_grid_past_the_memory_available_is_refused(backend, monkeypatch):
         V.bake(v, f, n, x, w, backend=backend, cell_size=1 / 800)
 
 
+def test_a_grid_update_past_the_memory_available_is_refused(monkeypatch):
+    # A dynamic scene's grid keeps its cell: two triangles 1/100 across grow to the unit square
+    # at a 1/800 cell, ~1.3M entries for the cells they enter. Under a 1 MB limit the update is
+    # refused before the grid changes, and the same update runs once the memory is there.
+    from sdprt import _core
+
+    small = np.array([[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0], [0.01, 0.01, 0]], np.float32)
+    big = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], np.float32)
+    f = np.array([[0, 1, 2], [1, 3, 2]], np.int32)
+    g = _core.Grid(small, f, None, 1 / 800, 2)
+    before = g.entries
+    monkeypatch.setenv("SDPRT_MEMORY_LIMIT", "1M")
+    with pytest.raises(ValueError, match=r"the cells of 2 moved triangles \(\d+ \(cell, triangle\) entries\) would "
+                                         r"need about .* more than the 1.0 MB .*larger cell size"):
+        g.update(big, 2)
+    assert g.entries == before
+    monkeypatch.delenv("SDPRT_MEMORY_LIMIT")
+    assert g.update(big, 2) == 2 and g.entries > 1_000_000
+
+
 def test_bad_points_are_refused(tmp_path):
     m = trimesh.creation.icosphere(1)
     with pytest.raises(ValueError, match="unit vector"):

@@ -39,6 +39,21 @@ constexpr double kMaxCellsPerAxis = 1 << 19;  // keys hold 2^21 per axis; keep r
 
 }  // namespace
 
+void check_cell_size(V3 lo, V3 hi, float cell) {
+  for (int a = 0; a < 3; ++a) {
+    const double cells = (double)(hi[a] - lo[a]) / cell;
+    if (!(cells <= kMaxCellsPerAxis))
+      // (no value of the cell here: the Python bakes give the core a mesh scaled by a power of two)
+      throw std::invalid_argument("the cell size is too small for the extent of the mesh (" + fmt_g(cells) +
+                                  " cells along an axis; at most 2^19)");
+  }
+}
+
+void check_entry_count(uint64_t n_entries) {
+  if (n_entries > 0xffffffffull)
+    throw std::invalid_argument("grid would hold more than 2^32 entries; choose a larger cell size");
+}
+
 double mean_edge_length(const float* tri, int64_t n_faces) {
   // a sample of ~20,000 triangles is plenty for a mean
   double edge_sum = 0.0;
@@ -131,12 +146,7 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   if (n_faces == 0) bl = bh = V3{0, 0, 0};
   cell_ = cell_size > 0 ? cell_size : auto_cell_size(tri_.data(), n_faces, bl, bh);
   origin_ = bl;
-  for (int a = 0; a < 3; ++a) {
-    if ((double)(bh[a] - bl[a]) / cell_ > kMaxCellsPerAxis)
-      // (no value of the cell here: the Python bakes give the core a mesh scaled by a power of two)
-      throw std::invalid_argument("the cell size is too small for the extent of the mesh (" +
-                                  fmt_g((double)(bh[a] - bl[a]) / cell_) + " cells along an axis; at most 2^19)");
-  }
+  check_cell_size(bl, bh, cell_);
 
   // per-triangle cell ranges and counts
   GridView g = view();
@@ -168,7 +178,7 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
     }
   }
   const uint64_t n_entries = offset[n_faces];
-  if (n_entries > 0xffffffffull) throw std::invalid_argument("grid would hold more than 2^32 entries; choose a larger cell size");
+  check_entry_count(n_entries);
   // the sorted pairs, the pool and the runs' starts (at most one in four entries begins a cell)
   require_memory(n_entries * (sizeof(KeyTri) + sizeof(uint32_t) + 2), "a grid of " + std::to_string(n_entries) +
                  " (cell, triangle) entries", "choose a larger cell size");
@@ -523,22 +533,25 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   bvh_ready_ = false;
   const GridView g = view();
   const int64_t m = (int64_t)moved.size();
-  // (cell, triangle) pairs of the moved triangles at their current positions, each binned within
+  // (cell, triangle) pairs of the moved triangles with corners corners_of(i), each binned within
   // the cell range range_of(i): per-triangle counts, prefix sums, then the pairs
-  auto bin = [&](auto range_of) {
+  auto bin = [&](auto corners_of, auto range_of) {
     std::vector<uint64_t> off(m + 1, 0);
 #pragma omp parallel for num_threads(nt) schedule(static)
     for (int64_t i = 0; i < m; ++i) {
-      const float* p = tri_.data() + 9 * (size_t)moved[i];
+      const float* p = corners_of(i);
       const int* r = range_of(i);
       off[i + 1] = (uint64_t)for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3, [](int, int, int) {});
     }
     for (int64_t i = 0; i < m; ++i) off[i + 1] += off[i];
+    check_entry_count(off[m]);
+    require_memory(off[m] * sizeof(KeyTri), "the cells of " + std::to_string(m) + " moved triangles (" +
+                   std::to_string(off[m]) + " (cell, triangle) entries)", "choose a larger cell size");
     std::vector<KeyTri> pairs(off[m]);
 #pragma omp parallel for num_threads(nt) schedule(static)
     for (int64_t i = 0; i < m; ++i) {
       const uint32_t t = (uint32_t)moved[i];
-      const float* p = tri_.data() + 9 * (size_t)t;
+      const float* p = corners_of(i);
       const int* r = range_of(i);
       uint64_t k = off[i];
       for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3,
@@ -549,7 +562,24 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   // the cells each moved triangle leaves: binned as it was (old positions, old ranges), or as the
   // last update binned them when they are the same triangles
   const bool same = moved == bins_moved_;
-  std::vector<KeyTri> rem = same ? bins_ : bin([&](int64_t i) { return tri_range_.data() + 6 * (size_t)moved[i]; });
+  std::vector<KeyTri> rem = same ? bins_
+                                 : bin([&](int64_t i) { return (const float*)tri_.data() + 9 * (size_t)moved[i]; },
+                                       [&](int64_t i) { return (const int*)tri_range_.data() + 6 * (size_t)moved[i]; });
+  // the cells they enter, binned from their new corners (the copies fill_triangles makes) before
+  // anything changes: an update refused here (too many entries, too little memory) leaves the
+  // grid as it was
+  std::vector<float> new_tri(9 * (size_t)m);
+  std::vector<int32_t> new_range(6 * m);
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t i = 0; i < m; ++i) {
+    float* p = new_tri.data() + 9 * i;
+    for (int c = 0; c < 3; ++c)
+      for (int a = 0; a < 3; ++a) p[3 * c + a] = vertices[3 * (size_t)faces_[3 * (size_t)moved[i] + c] + a];
+    int* r = new_range.data() + 6 * i;
+    triangle_cells(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3);
+  }
+  std::vector<KeyTri> ins = bin([&](int64_t i) { return (const float*)new_tri.data() + 9 * i; },
+                                [&](int64_t i) { return (const int*)new_range.data() + 6 * i; });
   // their corners as they were (moved_tri_[1]) and as they are ([0]), for moved_triangles
   auto keep_corners = [&](std::vector<float>& out) {
     out.resize(9 * (size_t)m);
@@ -560,18 +590,10 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   keep_corners(moved_tri_[1]);
   moved_obj_.assign(has_objects_ ? m : 0, 0);
   for (int64_t i = 0; has_objects_ && i < m; ++i) moved_obj_[i] = tri_object_[moved[i]];
-  // the cells it enters
+  // the new positions
   std::memcpy(verts_.data(), vertices, sizeof(float) * 3 * n_vertices);
   fill_triangles(moved.data(), m, threads);
-  keep_corners(moved_tri_[0]);
-  std::vector<int32_t> new_range(6 * m);
-#pragma omp parallel for num_threads(nt) schedule(static)
-  for (int64_t i = 0; i < m; ++i) {
-    const float* p = tri_.data() + 9 * (size_t)moved[i];
-    int* r = new_range.data() + 6 * i;
-    triangle_cells(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3);
-  }
-  std::vector<KeyTri> ins = bin([&](int64_t i) { return (const int*)new_range.data() + 6 * i; });
+  moved_tri_[0] = std::move(new_tri);  // the same floats as the triangles just filled
   if (nt > 1) {
     if (!same) __gnu_parallel::sort(rem.begin(), rem.end());
     __gnu_parallel::sort(ins.begin(), ins.end());
@@ -625,6 +647,9 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   }
   for (size_t c = 0; c < nd; ++c) grow[c + 1] += grow[c];
   const size_t base = pool_.size();
+  // the lists' starts are 32-bit (reached only near 2^32 entries, after the grid has begun to change:
+  // it is then left inconsistent, but nothing is written out of bounds)
+  check_entry_count(base + grow[nd]);
   pool_.resize(base + grow[nd]);
 #pragma omp parallel for num_threads(nt) schedule(dynamic, 64)
   for (int64_t c = 0; c < (int64_t)nd; ++c) {

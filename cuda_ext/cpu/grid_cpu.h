@@ -152,6 +152,12 @@ class HostGrid {
 void chessboard_transform(uint8_t* field, const int* dims, const int* r0, const int* r1, int threads);
 
 float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi);
+
+// Refusals shared by the host grid and the device's (trace_cuda.cu), with the same messages: a
+// cell too small for the extent lo..hi (the cell keys hold 2^21 cells an axis), and a grid of
+// 2^32 entries or more (the lists are indexed in 32 bits).
+void check_cell_size(V3 lo, V3 hi, float cell);
+void check_entry_count(uint64_t n_entries);
 // Mean edge length of the triangles (F x 9 floats), from a sample.
 double mean_edge_length(const float* tri, int64_t n_faces);
 

@@ -38,7 +38,8 @@ __global__ void count_cells(GridView g, int64_t nf, int* ranges, uint32_t* count
   const float* p = g.tri + 9 * t;
   int* r = ranges + 6 * t;
   triangle_cells(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3);
-  counts[t] = (uint32_t)for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3, [](int, int, int) {});
+  const int64_t n = for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3, [](int, int, int) {});
+  counts[t] = (uint32_t)min_(n, (int64_t)UINT32_MAX);  // saturated: the host refuses such a grid
 }
 
 __global__ void emit_pairs(GridView g, const int* ranges, const uint32_t* offsets, int64_t nf, uint64_t* keys,
@@ -262,6 +263,7 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
       for (int a = 0; a < 3; ++a) tri_all[9 * t + 3 * c + a] = in.vertices[3 * (int64_t)in.faces[3 * t + c] + a];
   const float cell = in.cell_size > 0 ? in.cell_size : auto_cell_size(tri_all.data(), nf, lo, hi);
   st.cell_size = cell;
+  if (nf) check_cell_size(lo, hi, cell);  // as the host grid refuses it
 
   Events ev;
   check(cudaEventRecord(ev.a), "event");
@@ -285,6 +287,15 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
   size_t tmp_bytes = 0;
   cub::DeviceScan::ExclusiveSum(nullptr, tmp_bytes, d_counts.p, d_offsets.p, nf + 1);
   DeviceBuffer<unsigned char> d_tmp(tmp_bytes + 1);
+  {
+    // the counts summed on the host in 64 bits: the device's 32-bit prefix sums would wrap past
+    // 2^32 entries, and the lists written from them would run past their buffers
+    std::vector<uint32_t> counts(nf);
+    if (nf) check(cudaMemcpy(counts.data(), d_counts.p, nf * sizeof(uint32_t), cudaMemcpyDeviceToHost), "counts");
+    uint64_t total = 0;
+    for (uint32_t c : counts) total += c;
+    check_entry_count(total);
+  }
   cub::DeviceScan::ExclusiveSum(d_tmp.p, tmp_bytes, d_counts.p, d_offsets.p, nf + 1);
   uint32_t n_entries = 0;
   check(cudaMemcpy(&n_entries, d_offsets.p + nf, sizeof(uint32_t), cudaMemcpyDeviceToHost), "entries");

@@ -149,7 +149,7 @@ SDPRT_HD bool slab_extent_x(V3 a, V3 b, V3 c, float y0, float y1, float z0, floa
 // lies, a cell wider on each side: a long slanted triangle costs its area in cells, not its
 // box's volume. The cells, their order and the test that decides each are the same.
 template <class F>
-SDPRT_HD int for_each_cell(const GridView& g, V3 a, V3 b, V3 c, const int* lo, const int* hi, F&& f) {
+SDPRT_HD int64_t for_each_cell(const GridView& g, V3 a, V3 b, V3 c, const int* lo, const int* hi, F&& f) {
   if (lo[0] == hi[0] && lo[1] == hi[1] && lo[2] == hi[2]) {
     f(lo[0], lo[1], lo[2]);
     return 1;
@@ -157,7 +157,7 @@ SDPRT_HD int for_each_cell(const GridView& g, V3 a, V3 b, V3 c, const int* lo, c
   const float h = g.cell * (0.5f + kCellPad);
   const bool by_rows = (int64_t)(hi[0] - lo[0] + 1) * (hi[1] - lo[1] + 1) * (hi[2] - lo[2] + 1) > 64;
   const float slab = h + g.cell * 0.0625f;  // the grown cells and a margin far above rounding
-  int n = 0;
+  int64_t n = 0;  // a large triangle at a fine cell covers more than 2^31
   for (int z = lo[2]; z <= hi[2]; ++z)
     for (int y = lo[1]; y <= hi[1]; ++y) {
       int x0 = lo[0], x1 = hi[0];
