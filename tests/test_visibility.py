@@ -402,6 +402,11 @@ def test_unreadable_mesh_files(tmp_path):
     bad.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nend_header\n1\n")
     with pytest.raises(ValueError, match="bad.ply"):
         M.load_mesh(bad)
+    # a file trimesh reads but that holds no triangles says what it does hold
+    cloud = tmp_path / "cloud.ply"
+    trimesh.PointCloud(np.random.default_rng(0).random((10, 3))).export(cloud)
+    with pytest.raises(ValueError, match=r"cloud.ply holds no triangles: a point cloud of 10 points"):
+        M.load_mesh(cloud)
 
 
 # -- the command ---------------------------------------------------------------------------------

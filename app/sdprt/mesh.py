@@ -135,7 +135,7 @@ def load_mesh(path) -> Mesh:
     vertices = np.asarray(m.vertices)
     faces = np.asarray(m.faces)
     if len(vertices) == 0 or len(faces) == 0:
-        raise ValueError(f"mesh file {p} holds an empty mesh ({len(vertices)} vertices, {len(faces)} faces)")
+        raise ValueError(f"mesh file {p} holds no triangles: {_what_it_holds(p, len(vertices), len(faces))}")
     normals = None
     suffix = p.suffix.lower()
     if suffix == ".ply" and _ply_has_normals(p):
@@ -147,6 +147,22 @@ def load_mesh(path) -> Mesh:
     mesh = from_arrays(vertices, faces, normals, name=p.stem)
     mesh.source = str(p)
     return mesh
+
+
+def _what_it_holds(p: Path, n_vertices: int, n_faces: int) -> str:
+    """For the error on a file without triangles: what trimesh finds in it when not forced into a
+    mesh (a point cloud's points, a path's lines), read again only on this error path."""
+    import trimesh
+
+    try:
+        g = trimesh.load(str(p), process=False)
+    except Exception:
+        g = None
+    if isinstance(g, trimesh.PointCloud):
+        return f"a point cloud of {len(g.vertices)} points"
+    if isinstance(g, trimesh.path.Path3D) or isinstance(g, trimesh.path.Path2D):
+        return f"a path ({len(g.entities)} lines or curves)"
+    return f"an empty mesh ({n_vertices} vertices, {n_faces} faces)"
 
 
 def _obj_vertex_normals(path: Path, n_vertices: int):
