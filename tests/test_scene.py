@@ -254,6 +254,9 @@ def test_bad_top_level_values_are_named():
         loads_scene(_scene_text(top='[environment]\nkind = "sunny"'))
     with pytest.raises(ValueError, match=r"lights: unknown key"):
         loads_scene(_scene_text(top='lights = 3'))
+    # a scene whose objects are misspelled is told which table it meant
+    with pytest.raises(ValueError, match=r"the scene has no \[\[objects\]\] \(is \[\[object\]\] a misspelling"):
+        loads_scene('[[object]]\nprimitive = "sphere"\n')
 
 
 def _write(tmp_path: Path, text: str) -> Path:

@@ -97,7 +97,11 @@ def parse_scene(data: dict, path: Path) -> Scene:
 
     objs = root.tables("objects")
     if not objs:
-        raise ValueError("objects: the scene has no [[objects]]")
+        import difflib
+
+        close = difflib.get_close_matches("objects", [k for k in root.data if isinstance(k, str) and k != "objects"], n=1)
+        hint = f" (is [[{close[0]}]] a misspelling of it?)" if close else ""
+        raise ValueError(f"objects: the scene has no [[objects]]{hint}")
     objects = [_object(t, base, i) for i, t in enumerate(objs)]
     seen: dict[str, int] = {}
     for i, o in enumerate(objects):
