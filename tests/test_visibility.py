@@ -365,6 +365,17 @@ def test_a_grid_past_the_memory_available_is_refused(backend, monkeypatch):
         V.bake(v, f, n, x, w, backend=backend, cell_size=1 / 800)
 
 
+def test_a_cell_far_too_fine_is_refused_before_the_count():
+    # At a 1/100,000 cell the unit square's two triangles cover 1e10 cells: counting them one by
+    # one takes minutes; a lower bound from their areas refuses the grid before the count.
+    x, w = designs.load(5)
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)
+    f = np.array([[0, 1, 2], [1, 3, 2]])
+    n = np.tile([0.0, 0.0, 1.0], (4, 1))
+    with pytest.raises(ValueError, match=r"more than 2\^32 entries \(at least 1e\+10\); choose a larger cell size"):
+        V.bake(v, f, n, x, w, backend="cpu", cell_size=1e-5)
+
+
 def test_a_grid_update_past_the_memory_available_is_refused(monkeypatch):
     # A dynamic scene's grid keeps its cell: two triangles 1/100 across grow to the unit square
     # at a 1/800 cell, ~1.3M entries for the cells they enter. Under a 1 MB limit the update is

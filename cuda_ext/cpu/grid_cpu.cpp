@@ -49,6 +49,27 @@ void check_cell_size(V3 lo, V3 hi, float cell) {
   }
 }
 
+void check_entries_lower_bound(const float* tri, int64_t n_faces, float cell, size_t bytes_per_entry) {
+  // A triangle meets at least as many cells as its projection on the plane across its normal's
+  // largest axis covers cell squares: every point of that projection lies in a column of cells
+  // that holds a point of the triangle, and the cell holding it overlaps the triangle.
+  const double inv_area = 1.0 / ((double)cell * (double)cell);
+  double lb = 0.0;
+  for (int64_t t = 0; t < n_faces; ++t) {
+    const float* p = tri + 9 * t;
+    const double ux = (double)p[3] - p[0], uy = (double)p[4] - p[1], uz = (double)p[5] - p[2];
+    const double vx = (double)p[6] - p[0], vy = (double)p[7] - p[1], vz = (double)p[8] - p[2];
+    const double nx = uy * vz - uz * vy, ny = uz * vx - ux * vz, nz = ux * vy - uy * vx;
+    lb += 0.5 * std::max(std::abs(nx), std::max(std::abs(ny), std::abs(nz))) * inv_area;
+  }
+  const uint64_t at_least = lb >= 1.8e19 ? UINT64_MAX : (uint64_t)lb;
+  if (at_least > 0xffffffffull)
+    throw std::invalid_argument("grid would hold more than 2^32 entries (at least " + fmt_g((double)at_least) +
+                                "); choose a larger cell size");
+  require_memory(at_least * bytes_per_entry, "a grid of at least " + std::to_string(at_least) + " (cell, triangle) entries",
+                 "choose a larger cell size");
+}
+
 void check_entry_count(uint64_t n_entries) {
   if (n_entries > 0xffffffffull)
     throw std::invalid_argument("grid would hold more than 2^32 entries; choose a larger cell size");
@@ -147,6 +168,7 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   cell_ = cell_size > 0 ? cell_size : auto_cell_size(tri_.data(), n_faces, bl, bh);
   origin_ = bl;
   check_cell_size(bl, bh, cell_);
+  check_entries_lower_bound(tri_.data(), n_faces, cell_, sizeof(KeyTri) + sizeof(uint32_t) + 2);
 
   // per-triangle cell ranges and counts
   GridView g = view();

@@ -158,6 +158,10 @@ float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi);
 // 2^32 entries or more (the lists are indexed in 32 bits).
 void check_cell_size(V3 lo, V3 hi, float cell);
 void check_entry_count(uint64_t n_entries);
+// Before a grid's count, which takes as long as the entries are many: a lower bound on them, and
+// check_entry_count and the memory check on it (the message says "at least"), so that a cell far
+// too fine for the triangles is refused at once instead of after minutes of counting.
+void check_entries_lower_bound(const float* tri, int64_t n_faces, float cell, size_t bytes_per_entry);
 // Mean edge length of the triangles (F x 9 floats), from a sample.
 double mean_edge_length(const float* tri, int64_t n_faces);
 

@@ -32,7 +32,8 @@ uint64_t memory_available() {
       throw std::invalid_argument(std::string("SDPRT_MEMORY_LIMIT=") + env +
                                   " is not a size (bytes, or a number with K, M or G)");
     if (!(v >= 0.0)) throw std::invalid_argument(std::string("SDPRT_MEMORY_LIMIT=") + env + " is negative");
-    return (uint64_t)(v * scale);
+    const double bytes = v * scale;
+    return bytes >= 1.8e19 ? UINT64_MAX : (uint64_t)bytes;  // (a double past 2^64 has no uint64_t)
   }
   if (FILE* f = std::fopen("/proc/meminfo", "r")) {
     char line[256];
@@ -51,9 +52,8 @@ uint64_t memory_available() {
 
 std::string memory_refusal(uint64_t bytes, uint64_t avail, const std::string& what, const std::string& remedy) {
   if (bytes <= avail) return "";
-  return (what + " would need about " + fmt_bytes((double)bytes) + ", more than the " +
-                              fmt_bytes((double)avail) + " of memory available" +
-                              (std::getenv("SDPRT_MEMORY_LIMIT") ? " (SDPRT_MEMORY_LIMIT)" : "") + "; " + remedy);
+  return what + " would need about " + fmt_bytes((double)bytes) + ", more than the " + fmt_bytes((double)avail) +
+         " of memory available" + (std::getenv("SDPRT_MEMORY_LIMIT") ? " (SDPRT_MEMORY_LIMIT)" : "") + "; " + remedy;
 }
 
 void require_memory(uint64_t bytes, const std::string& what, const std::string& remedy) {

@@ -2,7 +2,7 @@
 // memory there is (overcommit) and kills the process when the pages are touched, so a grid asked
 // for with a tiny cell would end the user's session instead of raising: the few allocations that
 // grow with the cell count are checked against this first, and refused with an error that names
-// the cell size.
+// the grid, what it would need and what is available, and says to choose a larger cell.
 #pragma once
 #include <cstdint>
 #include <string>
