@@ -114,18 +114,19 @@ float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi) {
   return (float)cell;
 }
 
-void HostGrid::fill_triangles(const int32_t* subset, int64_t count, int threads) {
+namespace {
+
+// Triangle t's corners as nine floats (the layout of tri_), copied from the vertices.
+inline void gather_corners(const float* verts, const int32_t* faces, int64_t t, float* out) {
+  for (int c = 0; c < 3; ++c)
+    for (int a = 0; a < 3; ++a) out[3 * c + a] = verts[3 * (size_t)faces[3 * t + c] + a];
+}
+
+}  // namespace
+
+void HostGrid::fill_triangles(int threads) {
 #pragma omp parallel for num_threads(thread_count(threads)) schedule(static)
-  for (int64_t i = 0; i < count; ++i) {
-    const int64_t t = subset ? subset[i] : i;
-    for (int c = 0; c < 3; ++c) {
-      const float* v = verts_.data() + 3 * (size_t)faces_[3 * t + c];
-      float* d = tri_.data() + 9 * t + 3 * c;
-      d[0] = v[0];
-      d[1] = v[1];
-      d[2] = v[2];
-    }
-  }
+  for (int64_t t = 0; t < n_faces_; ++t) gather_corners(verts_.data(), faces_.data(), t, tri_.data() + 9 * t);
 }
 
 void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* faces,
@@ -143,7 +144,7 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   if (objects) tri_object_.assign(objects, objects + n_faces);
   else tri_object_.clear();
   tri_.resize(9 * (size_t)n_faces);
-  fill_triangles(nullptr, n_faces, threads);
+  fill_triangles(threads);
 
   // bounding box of the triangles
   V3 bl{INFINITY, INFINITY, INFINITY}, bh{-INFINITY, -INFINITY, -INFINITY};
@@ -587,16 +588,14 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   std::vector<KeyTri> rem = same ? bins_
                                  : bin([&](int64_t i) { return (const float*)tri_.data() + 9 * (size_t)moved[i]; },
                                        [&](int64_t i) { return (const int*)tri_range_.data() + 6 * (size_t)moved[i]; });
-  // the cells they enter, binned from their new corners (the copies fill_triangles makes) before
-  // anything changes: an update refused here (too many entries, too little memory) leaves the
-  // grid as it was
+  // the cells they enter, binned from their new corners before anything changes: an update
+  // refused here (too many entries, too little memory) leaves the grid as it was
   std::vector<float> new_tri(9 * (size_t)m);
   std::vector<int32_t> new_range(6 * m);
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int64_t i = 0; i < m; ++i) {
     float* p = new_tri.data() + 9 * i;
-    for (int c = 0; c < 3; ++c)
-      for (int a = 0; a < 3; ++a) p[3 * c + a] = vertices[3 * (size_t)faces_[3 * (size_t)moved[i] + c] + a];
+    gather_corners(vertices, faces_.data(), moved[i], p);
     int* r = new_range.data() + 6 * i;
     triangle_cells(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3);
   }
@@ -614,8 +613,9 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   for (int64_t i = 0; has_objects_ && i < m; ++i) moved_obj_[i] = tri_object_[moved[i]];
   // the new positions
   std::memcpy(verts_.data(), vertices, sizeof(float) * 3 * n_vertices);
-  fill_triangles(moved.data(), m, threads);
-  moved_tri_[0] = std::move(new_tri);  // the same floats as the triangles just filled
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t i = 0; i < m; ++i) std::copy(new_tri.data() + 9 * i, new_tri.data() + 9 * i + 9, tri_.data() + 9 * (size_t)moved[i]);
+  moved_tri_[0] = std::move(new_tri);
   if (nt > 1) {
     if (!same) __gnu_parallel::sort(rem.begin(), rem.end());
     __gnu_parallel::sort(ins.begin(), ins.end());

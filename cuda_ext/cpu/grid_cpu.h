@@ -88,7 +88,7 @@ class HostGrid {
   const std::vector<float>& positions() const { return verts_; }
 
  private:
-  void fill_triangles(const int32_t* faces_subset_or_null, int64_t count, int threads);
+  void fill_triangles(int threads);  // tri_ from verts_ and faces_
   void rebuild_table(size_t min_cells);
   int64_t insert_key(uint64_t key);  // slot of key, created if absent (single-threaded use)
   void build_distance();

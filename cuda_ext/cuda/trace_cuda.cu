@@ -249,21 +249,23 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
   const int B = 256;
   auto blocks = [&](int64_t n) { return (unsigned)((n + B - 1) / B); };
 
-  // grid parameters exactly as on the host (they do not change the bits, only the pruning)
-  V3 lo{INFINITY, INFINITY, INFINITY}, hi{-INFINITY, -INFINITY, -INFINITY};
-  for (int64_t i = 0; i < in.n_vertices; ++i) {
-    const V3 p = load_v3(in.vertices + 3 * i);
-    lo = vmin(lo, p);
-    hi = vmax(hi, p);
-  }
-  // cell size from the mesh's edges, as the CPU grid chooses it
+  // grid parameters exactly as on the host (they do not change the bits, only the pruning): the
+  // box of the triangles' corners (not of every vertex: unused ones would move the origin and
+  // change the chosen cell), {0} without triangles, and the cell from the mesh's edges
   std::vector<float> tri_all(9 * (size_t)nf);
   for (int64_t t = 0; t < nf; ++t)
     for (int c = 0; c < 3; ++c)
       for (int a = 0; a < 3; ++a) tri_all[9 * t + 3 * c + a] = in.vertices[3 * (int64_t)in.faces[3 * t + c] + a];
+  V3 lo{INFINITY, INFINITY, INFINITY}, hi{-INFINITY, -INFINITY, -INFINITY};
+  for (int64_t i = 0; i < 3 * nf; ++i) {
+    const V3 p = load_v3(tri_all.data() + 3 * i);
+    lo = vmin(lo, p);
+    hi = vmax(hi, p);
+  }
+  if (nf == 0) lo = hi = V3{0, 0, 0};
   const float cell = in.cell_size > 0 ? in.cell_size : auto_cell_size(tri_all.data(), nf, lo, hi);
   st.cell_size = cell;
-  if (nf) check_cell_size(lo, hi, cell);  // as the host grid refuses it
+  check_cell_size(lo, hi, cell);  // as the host grid refuses it
   check_entries_lower_bound(tri_all.data(), nf, cell, 0);  // (device memory: cudaMalloc fails cleanly)
 
   Events ev;
