@@ -29,8 +29,11 @@ set(SDPRT_CPU_SOURCES
 )
 
 option(SDPRT_CUDA "Compile the CUDA backend when nvcc is found" ON)
+# A test build: the CUDA backend's own files compiled by g++ against an emulated device
+# (cuda_ext/emu), so that its kernels and host code run in the tests on a machine without a GPU.
+option(SDPRT_CUDA_EMU "Run the CUDA backend on an emulated device on the host (tests only)" OFF)
 set(SDPRT_HAVE_CUDA OFF)
-if(SDPRT_CUDA)
+if(SDPRT_CUDA AND NOT SDPRT_CUDA_EMU)
   include(CheckLanguage)
   check_language(CUDA)
   if(CMAKE_CUDA_COMPILER)
@@ -43,7 +46,12 @@ if(SDPRT_CUDA)
   endif()
 endif()
 
-if(SDPRT_HAVE_CUDA)
+if(SDPRT_CUDA_EMU)
+  nanobind_add_module(_core NB_STATIC ${SDPRT_CPU_SOURCES} cuda_ext/emu/emu.cpp cuda_ext/emu/emu_checks.cpp
+                      cuda_ext/emu/trace_emu.cpp cuda_ext/emu/retrace_emu.cpp)
+  target_compile_definitions(_core PRIVATE SDPRT_CUDA_EMU=1)
+  target_include_directories(_core BEFORE PRIVATE cuda_ext/emu/include)
+elseif(SDPRT_HAVE_CUDA)
   nanobind_add_module(_core NB_STATIC ${SDPRT_CPU_SOURCES} cuda_ext/cuda/trace_cuda.cu cuda_ext/cuda/retrace_cuda.cu)
   target_compile_definitions(_core PRIVATE SDPRT_WITH_CUDA=1)
   set_target_properties(_core PROPERTIES CUDA_SEPARABLE_COMPILATION OFF)
@@ -57,7 +65,7 @@ target_include_directories(_core PRIVATE cuda_ext/include)
 target_link_libraries(_core PRIVATE OpenMP::OpenMP_CXX)
 target_compile_options(_core PRIVATE
   $<$<COMPILE_LANGUAGE:CXX>:-ffp-contract=off -fno-fast-math -O3 -Wall>)
-message(STATUS "sdprt: CUDA backend ${SDPRT_HAVE_CUDA}")
+message(STATUS "sdprt: CUDA backend ${SDPRT_HAVE_CUDA}, emulated ${SDPRT_CUDA_EMU}")
 
 install(TARGETS _core LIBRARY DESTINATION sdprt)
 install(DIRECTORY shaders/ DESTINATION sdprt/shaders)

@@ -13,6 +13,10 @@ from sdprt import visibility as V
 
 CUDA = sdprt.backends()["cuda"]
 gpu = pytest.mark.skipif(not CUDA["available"], reason=f"no usable CUDA device: {CUDA['reason']}")
+# An SDPRT_CUDA_EMU build (cuda_ext/emu) runs these same tests on an emulated device on the host:
+# every kernel and call of the backend, a few million lanes a second, so the largest cases are
+# left to a GPU.
+EMULATED = bool(CUDA.get("emulated"))
 
 
 def test_cuda_entry_says_why():
@@ -76,6 +80,9 @@ def test_cuda_equals_cpu_on_random_soups_and_closed_meshes(t):
 @pytest.mark.parametrize("t", [21, 50])
 def test_cuda_equals_cpu_on_shared_meshes(shared, name, t):
     from sdprt import cuda_backend, designs
+
+    if EMULATED and t > 21 and name != "spot":
+        pytest.skip("on the emulated device, t = 50 on spot only (the larger meshes take minutes on the host)")
 
     x, w = designs.load(t)
     m = M.load_mesh(shared / "reference" / f"{name}.ply")

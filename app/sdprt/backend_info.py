@@ -44,7 +44,7 @@ def status(name: str) -> dict:
     if name == "cuda":
         info = core.cuda_info()
         return {"compiled": bool(info["compiled"]), "available": bool(info["available"]),
-                "reason": info["reason"], "device": info["device"]}
+                "reason": info["reason"], "device": info["device"], "emulated": bool(info.get("emulated", False))}
     return {"compiled": True, "available": True, "reason": ""}
 
 
@@ -58,6 +58,8 @@ def backends() -> dict[str, dict]:
 
 def best_available() -> str:
     for name in ("cuda", "sweep", "cpu"):
-        if status(name)["available"]:
+        st = status(name)
+        # an emulated device (a test build, cuda_ext/emu) runs the kernels on the host: never chosen
+        if st["available"] and not st.get("emulated"):
             return name
     raise RuntimeError("no visibility backend can run here: " + status("cpu")["reason"])

@@ -120,7 +120,7 @@ class DynamicScene:
 
             info = status("cuda")
             if backend == "auto":
-                backend = "cuda" if info["available"] else "cpu"
+                backend = "cuda" if info["available"] and not info.get("emulated") else "cpu"
             elif not info["available"]:
                 raise RuntimeError(f"backend 'cuda' cannot run here: {info['reason']}")
         # Both backends share the host's hash grid and its in-place update; `cuda` traces and

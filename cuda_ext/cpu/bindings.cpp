@@ -3,6 +3,7 @@
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/optional.h>
+#include <nanobind/stl/pair.h>
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/vector.h>
 #include <nanobind/stl/function.h>
@@ -15,6 +16,9 @@
 #include <sdprt/bits.h>
 
 #include "../cuda/cuda_api.h"
+#if defined(SDPRT_CUDA_EMU)
+#include "../emu/emu_checks.h"
+#endif
 #include "grid_cpu.h"
 #include "hit4_cpu.h"
 #include "normals_cpu.h"
@@ -422,6 +426,7 @@ NB_MODULE(_core, m) {
     nb::dict d;
     d["compiled"] = ci.compiled;
     d["available"] = ci.available;
+    d["emulated"] = ci.emulated;
     d["reason"] = ci.reason;
     d["device"] = ci.device;
     return d;
@@ -482,6 +487,12 @@ NB_MODULE(_core, m) {
         },
         "vertices"_a, "faces"_a, "positions"_a, "normals"_a, "directions"_a, "bits"_a, "tmax"_a, "scale"_a,
         "cell_size"_a = 0.f, "launch_receivers"_a = 0, "progress"_a = nb::none(), "near_field"_a = false);
+#if defined(SDPRT_CUDA_EMU)
+  m.def("cuda_emu_checks", []() { return cuda_emu_checks(); },
+        "The emulated device's own checks: (scenario, what it said) for each misuse it must refuse.");
+  m.def("cuda_emu_fault", [](int kind) { cuda_emu_fault(kind); }, "kind"_a,
+        "Faults on purpose (the process dies): 0 the host reads device memory, 1 a kernel reads past an allocation.");
+#endif
   m.def("cuda_selftest", []() { return cuda_selftest(); },
         "Run one tiny kernel that calls the shared ray/triangle test; returns its answer.");
 }

@@ -13,6 +13,7 @@ namespace sdprt {
 struct CudaInfo {
   bool compiled = false;
   bool available = false;
+  bool emulated = false;  // the kernels run on the host (an SDPRT_CUDA_EMU build, for the tests)
   std::string reason;
   std::string device;
 };

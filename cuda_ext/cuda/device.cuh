@@ -5,6 +5,14 @@
 #include <stdexcept>
 #include <string>
 
+// kernel<<<grid, block>>>(args) written so that the emulated device (cuda_ext/emu, a g++ build of
+// these same files for the tests) can launch it too: SDPRT_LAUNCH(kernel, grid, block)(args)
+#if defined(SDPRT_CUDA_EMU)
+#define SDPRT_LAUNCH(kernel, grid, block) ::sdprt_emu::launcher(kernel, grid, block)
+#else
+#define SDPRT_LAUNCH(kernel, grid, block) kernel<<<grid, block>>>
+#endif
+
 namespace sdprt {
 
 inline void check(cudaError_t e, const char* what) {

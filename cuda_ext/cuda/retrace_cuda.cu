@@ -178,7 +178,7 @@ TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t
     a.r0 = q0;
     a.r1 = std::min(r1, q0 + per_launch);
     const int64_t threads = (a.r1 - a.r0) * W * 32;
-    retrace_words<<<(unsigned)((threads + B - 1) / B), B>>>(a);
+    SDPRT_LAUNCH(retrace_words, (unsigned)((threads + B - 1) / B), B)(a);
     check(cudaGetLastError(), "retrace launch");
     check(cudaDeviceSynchronize(), "retrace");
   }
@@ -196,7 +196,7 @@ TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t
     std::vector<uint64_t> at(nc);
     std::vector<uint32_t> val(nc);
     DeviceBuffer<uint32_t> d_val(nc);
-    gather_words<<<(unsigned)((nc + B - 1) / B), B>>>(d_bits.p, d_changed.p, nc, d_val.p);
+    SDPRT_LAUNCH(gather_words, (unsigned)((nc + B - 1) / B), B)(d_bits.p, d_changed.p, nc, d_val.p);
     check(cudaGetLastError(), "gather launch");
     check(cudaMemcpy(at.data(), d_changed.p, nc * sizeof(uint64_t), cudaMemcpyDeviceToHost), "changed");
     check(cudaMemcpy(val.data(), d_val.p, nc * sizeof(uint32_t), cudaMemcpyDeviceToHost), "words");

@@ -225,6 +225,9 @@ CudaInfo cuda_info() {
   cudaDeviceProp p;
   if (cudaGetDeviceProperties(&p, 0) == cudaSuccess) i.device = p.name;
   i.available = true;
+#if defined(SDPRT_CUDA_EMU)
+  i.emulated = true;
+#endif
   return i;
 }
 
@@ -233,7 +236,7 @@ int cuda_selftest() {
   if (!info.available) throw std::runtime_error("CUDA backend cannot run: " + info.reason);
   DeviceBuffer<int> d(1);
   int h = -1;
-  selftest_kernel<<<1, 1>>>(d.p);
+  SDPRT_LAUNCH(selftest_kernel, 1, 1)(d.p);
   check(cudaGetLastError(), "selftest launch");
   check(cudaMemcpy(&h, d.p, sizeof(int), cudaMemcpyDeviceToHost), "selftest");
   return h;
@@ -274,7 +277,7 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
   DeviceBuffer<int32_t> d_f;
   d_v.upload(in.vertices, 3 * (size_t)in.n_vertices);
   d_f.upload(in.faces, 3 * (size_t)nf);
-  if (nf) gather_triangles<<<blocks(nf), B>>>(d_v.p, d_f.p, nf, d_tri.p);
+  if (nf) SDPRT_LAUNCH(gather_triangles, blocks(nf), B)(d_v.p, d_f.p, nf, d_tri.p);
 
   GridView g{};
   g.origin = lo;
@@ -285,7 +288,7 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
   g.dist = nullptr;  // the device probes the table for every cell
   DeviceBuffer<int> d_ranges(6 * (size_t)nf);
   DeviceBuffer<uint32_t> d_counts(nf + 1), d_offsets(nf + 1);
-  if (nf) count_cells<<<blocks(nf), B>>>(g, nf, d_ranges.p, d_counts.p);
+  if (nf) SDPRT_LAUNCH(count_cells, blocks(nf), B)(g, nf, d_ranges.p, d_counts.p);
   check(cudaMemset(d_counts.p + nf, 0, sizeof(uint32_t)), "memset");
   size_t tmp_bytes = 0;
   cub::DeviceScan::ExclusiveSum(nullptr, tmp_bytes, d_counts.p, d_offsets.p, nf + 1);
@@ -304,7 +307,7 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
   check(cudaMemcpy(&n_entries, d_offsets.p + nf, sizeof(uint32_t), cudaMemcpyDeviceToHost), "entries");
   DeviceBuffer<uint64_t> d_keys(n_entries), d_keys_sorted(n_entries);
   DeviceBuffer<uint32_t> d_tris(n_entries), d_tris_sorted(n_entries);
-  if (nf) emit_pairs<<<blocks(nf), B>>>(g, d_ranges.p, d_offsets.p, nf, d_keys.p, d_tris.p);
+  if (nf) SDPRT_LAUNCH(emit_pairs, blocks(nf), B)(g, d_ranges.p, d_offsets.p, nf, d_keys.p, d_tris.p);
   tmp_bytes = 0;
   cub::DeviceRadixSort::SortPairs(nullptr, tmp_bytes, d_keys.p, d_keys_sorted.p, d_tris.p, d_tris_sorted.p,
                                   (int64_t)n_entries, 0, 63);
@@ -332,7 +335,7 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
   check(cudaMemset(d_table.p, 0xff, sizeof(uint64_t) * ((size_t)mask + 1)), "memset");
   check(cudaMemset(d_count.p, 0, sizeof(uint32_t) * ((size_t)mask + 1)), "memset");
   if (n_cells)
-    insert_cells<<<blocks(n_cells), B>>>(d_unique.p, d_run_start.p, d_run_count.p, n_cells, d_table.p, d_start.p,
+    SDPRT_LAUNCH(insert_cells, blocks(n_cells), B)(d_unique.p, d_run_start.p, d_run_count.p, n_cells, d_table.p, d_start.p,
                                          d_count.p, mask);
   check(cudaGetLastError(), "grid build");
   // box of occupied cells (from the host's ranges: the same triangle_cells the device ran)
@@ -376,10 +379,10 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
     check(cudaEventRecord(ev.a), "event");
     if (in.near_field) {
       const unsigned nb = (unsigned)((r1 - r0 + kNearWarps - 1) / kNearWarps);
-      trace_near<<<nb, 32 * kNearWarps>>>(g, d_pos.p, d_nrm.p, d_dirs.p, in.n_dirs, r0, r1, in.tmax, in.scale,
+      SDPRT_LAUNCH(trace_near, nb, 32 * kNearWarps)(g, d_pos.p, d_nrm.p, d_dirs.p, in.n_dirs, r0, r1, in.tmax, in.scale,
                                           d_bits.p, d_cnt.p, d_cnt.p + 1);
     } else {
-      trace_words<<<blocks(threads), B>>>(g, d_pos.p, d_nrm.p, d_dirs.p, in.n_dirs, r0, r1, in.tmax, in.scale,
+      SDPRT_LAUNCH(trace_words, blocks(threads), B)(g, d_pos.p, d_nrm.p, d_dirs.p, in.n_dirs, r0, r1, in.tmax, in.scale,
                                           d_bits.p, d_cnt.p, d_cnt.p + 1);
     }
     check(cudaGetLastError(), "trace launch");

@@ -1,0 +1,526 @@
+// The emulated device (include/sdprt_emu.h says why and what it checks): lanes as fibers, device
+// memory in guarded mappings, the runtime's calls.
+#include <signal.h>
+#include <sys/mman.h>
+#include <ucontext.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <map>
+#include <mutex>
+#include <string>
+#include <vector>
+
+#include "cuda_runtime.h"
+
+namespace sdprt_emu {
+
+namespace {
+
+// ---- errors: the first failure sticks, as a device context's does after a fault
+
+std::mutex g_mutex;  // one emulated device: its calls one at a time
+int g_error = 0;
+std::string g_message;
+
+// ---- device memory: each allocation a mapping of its own, ending at a guard page
+
+struct Allocation {
+  char* base;     // the mapping
+  size_t mapped;  // its bytes, the guard page included
+  char* p;        // what cudaMalloc returned
+  size_t bytes;
+  int id;
+};
+std::map<uintptr_t, Allocation> g_allocs;  // by p
+int g_next_id = 0;
+int g_open = 0;  // > 0 while the emulated device works: its memory readable and writable
+
+size_t page() {
+  static const size_t s = (size_t)sysconf(_SC_PAGESIZE);
+  return s;
+}
+
+void protect_all(int prot) {
+  for (auto& kv : g_allocs) {
+    const Allocation& a = kv.second;
+    mprotect(a.base, a.mapped - page(), prot);
+  }
+}
+
+const Allocation* find(const void* q) {
+  const uintptr_t u = (uintptr_t)q;
+  auto it = g_allocs.upper_bound(u);
+  if (it == g_allocs.begin()) return nullptr;
+  --it;
+  const Allocation& a = it->second;
+  // the whole mapping: a fault in the slack before p or in the guard page is this allocation's
+  if (u >= (uintptr_t)a.base && u < (uintptr_t)a.base + a.mapped) return &a;
+  return nullptr;
+}
+
+struct sigaction g_old_segv;
+
+// Names the allocation a fault hit before the process dies (the default action, re-raised).
+void on_fault(int sig, siginfo_t* info, void* ctx) {
+  const Allocation* a = find(info->si_addr);
+  if (a) {
+    char msg[256];
+    const char* where = (char*)info->si_addr >= a->p + a->bytes ? "past the end of" : "";
+    int n = snprintf(msg, sizeof msg,
+                     "sdprt CUDA emulation: %s %sdevice allocation #%d (%zu bytes) at offset %td\n",
+                     g_open ? "a kernel or copy touched memory" : "the host touched", *where ? "past the end of " : "",
+                     a->id, a->bytes, (char*)info->si_addr - a->p);
+    if (n > 0) (void)!write(2, msg, (size_t)n);
+  }
+  sigaction(sig, &g_old_segv, nullptr);
+  (void)ctx;
+}
+
+void install_handler() {
+  static bool done = false;
+  if (done) return;
+  done = true;
+  struct sigaction sa;
+  memset(&sa, 0, sizeof sa);
+  sa.sa_sigaction = on_fault;
+  sa.sa_flags = SA_SIGINFO | SA_ONSTACK;
+  sigemptyset(&sa.sa_mask);
+  sigaction(SIGSEGV, &sa, &g_old_segv);
+}
+
+// ---- lanes as fibers
+
+enum class State { Ready, AtWarpSync, AtBlockSync, Done };
+
+// A fiber's saved context. On x86-64, a stack pointer and switch_to's few lines of assembly
+// (glibc's swapcontext makes a system call for the signal mask at every switch, which made the
+// emulation several times slower than the rays it runs); elsewhere, ucontext.
+#if defined(__x86_64__)
+struct Context {
+  void* sp = nullptr;
+};
+extern "C" void sdprt_emu_switch(void** save_sp, void* load_sp);
+// the callee-saved registers, MXCSR and the x87 control word; the caller's are saved by the ABI
+asm(R"(
+  .text
+  .p2align 4
+  .globl sdprt_emu_switch
+  .type sdprt_emu_switch, @function
+sdprt_emu_switch:
+  pushq %rbp
+  pushq %rbx
+  pushq %r12
+  pushq %r13
+  pushq %r14
+  pushq %r15
+  subq $8, %rsp
+  stmxcsr (%rsp)
+  fnstcw 4(%rsp)
+  movq %rsp, (%rdi)
+  movq %rsi, %rsp
+  ldmxcsr (%rsp)
+  fldcw 4(%rsp)
+  addq $8, %rsp
+  popq %r15
+  popq %r14
+  popq %r13
+  popq %r12
+  popq %rbx
+  popq %rbp
+  ret
+  .size sdprt_emu_switch, .-sdprt_emu_switch
+)");
+inline void switch_to(Context& from, Context& to) { sdprt_emu_switch(&from.sp, to.sp); }
+// a stack whose first switch "returns" into entry, as if entry had been called
+inline void make_context(Context& c, char* stack, size_t size, void (*entry)()) {
+  uintptr_t top = ((uintptr_t)(stack + size)) & ~(uintptr_t)15;
+  uint64_t* sp = (uint64_t*)top;
+  *--sp = 0;                  // entry's return address: it never returns
+  *--sp = (uint64_t)entry;    // where the switch's ret goes
+  for (int i = 0; i < 6; ++i) *--sp = 0;  // rbp rbx r12 r13 r14 r15
+  uint32_t mxcsr;
+  uint16_t fpcw;
+  asm volatile("stmxcsr %0" : "=m"(mxcsr));
+  asm volatile("fnstcw %0" : "=m"(fpcw));
+  --sp;
+  memcpy(sp, &mxcsr, 4);
+  memcpy((char*)sp + 4, &fpcw, 2);
+  c.sp = sp;
+}
+#else
+struct Context {
+  ucontext_t uc;
+};
+inline void switch_to(Context& from, Context& to) { swapcontext(&from.uc, &to.uc); }
+inline void make_context(Context& c, char* stack, size_t size, void (*entry)()) {
+  getcontext(&c.uc);
+  c.uc.uc_stack.ss_sp = stack;
+  c.uc.uc_stack.ss_size = size;
+  c.uc.uc_link = nullptr;
+  makecontext(&c.uc, entry, 0);
+}
+#endif
+
+struct Lane {
+  Context ctx;
+  State state;
+  bool vote;
+  unsigned result;
+  LaneIndex idx;
+};
+
+constexpr size_t kStack = 256 * 1024;
+
+struct Scheduler {
+  Context main;
+  std::vector<Lane> lanes;
+  std::vector<char*> stacks;
+  int now = -1;
+  const std::function<void()>* body = nullptr;
+  bool aborted = false;
+
+  ~Scheduler() {
+    for (char* s : stacks) munmap(s, kStack + page());
+  }
+  void ensure(size_t n) {
+    if (lanes.size() < n) lanes.resize(n);
+    while (stacks.size() < n) {
+      void* m = mmap(nullptr, kStack + page(), PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
+      if (m == MAP_FAILED) throw std::bad_alloc();
+      mprotect(m, page(), PROT_NONE);  // a lane's stack overflow faults
+      stacks.push_back((char*)m);
+    }
+  }
+};
+
+thread_local Scheduler* t_sched = nullptr;
+LaneIndex g_host_index{};  // what threadIdx reads outside a launch
+
+[[noreturn]] void lane_entry() {
+  Scheduler& s = *t_sched;
+  (*s.body)();
+  Lane& l = s.lanes[s.now];
+  l.state = State::Done;
+  switch_to(l.ctx, s.main);  // never resumed
+  abort();
+}
+
+// Back to the scheduler, having set this lane's state.
+void wait_here(State st) {
+  Scheduler& s = *t_sched;
+  Lane& l = s.lanes[s.now];
+  l.state = st;
+  switch_to(l.ctx, s.main);
+}
+
+// Runs one block: every lane until it waits or ends, then the syncs whose lanes have all come.
+void run_block(Scheduler& s, size_t n, unsigned warps) {
+  for (;;) {
+    for (size_t i = 0; i < n && !s.aborted; ++i) {
+      Lane& l = s.lanes[i];
+      if (l.state != State::Ready) continue;
+      s.now = (int)i;
+      switch_to(s.main, l.ctx);
+    }
+    s.now = -1;
+    if (s.aborted) return;
+    bool any_waiting = false, released = false;
+    for (unsigned w = 0; w < warps; ++w) {
+      const size_t a = 32 * (size_t)w, b = std::min(n, a + 32);
+      bool at_sync = false, done = false;
+      unsigned votes = 0;
+      for (size_t i = a; i < b; ++i) {
+        if (s.lanes[i].state == State::AtWarpSync) at_sync = true, votes |= (unsigned)s.lanes[i].vote << (i - a);
+        if (s.lanes[i].state == State::Done) done = true;
+        if (s.lanes[i].state == State::AtBlockSync) any_waiting = true;
+      }
+      if (!at_sync) continue;
+      any_waiting = true;
+      bool all = true;
+      for (size_t i = a; i < b; ++i) all = all && s.lanes[i].state == State::AtWarpSync;
+      if (done) {
+        fail(cudaErrorLaunchFailure,
+             "a lane left its kernel while the rest of its warp waited at a full-mask __syncwarp or __ballot_sync "
+             "(undefined on a GPU)");
+        s.aborted = true;
+        return;
+      }
+      if (!all) continue;  // the rest are at a block sync: a deadlock, found below
+      for (size_t i = a; i < b; ++i) s.lanes[i].result = votes, s.lanes[i].state = State::Ready;
+      released = true;
+    }
+    if (!any_waiting) return;  // every lane done
+    if (released) continue;
+    // block-wide: every lane not done waits at __syncthreads
+    bool all_block = true, some = false;
+    for (size_t i = 0; i < n; ++i) {
+      if (s.lanes[i].state == State::AtBlockSync) some = true;
+      else if (s.lanes[i].state != State::Done) all_block = false;
+    }
+    if (some && all_block) {
+      for (size_t i = 0; i < n; ++i)
+        if (s.lanes[i].state == State::AtBlockSync) s.lanes[i].state = State::Ready;
+      continue;
+    }
+    fail(cudaErrorLaunchFailure, "the lanes of a block wait at syncs that none can pass (a deadlock on a GPU)");
+    s.aborted = true;
+    return;
+  }
+}
+
+}  // namespace
+
+const LaneIndex& current() {
+  Scheduler* s = t_sched;
+  if (s && s->now >= 0) return s->lanes[s->now].idx;
+  return g_host_index;
+}
+
+int sticky_error() { return g_error; }
+const char* error_message() { return g_message.c_str(); }
+
+void fail(int code, const std::string& what) {
+  if (g_error) return;
+  g_error = code;
+  g_message = what;
+}
+
+unsigned ballot(unsigned mask, bool pred) {
+  if (!t_sched || t_sched->now < 0) {
+    fail(cudaErrorLaunchFailure, "__ballot_sync outside a kernel");
+    return 0;
+  }
+  if (mask != 0xffffffffu) fail(cudaErrorLaunchFailure, "the emulation supports full-mask __ballot_sync only");
+  t_sched->lanes[t_sched->now].vote = pred;
+  wait_here(State::AtWarpSync);
+  return t_sched->lanes[t_sched->now].result;
+}
+
+void syncwarp(unsigned mask) { (void)ballot(mask, false); }
+
+void syncthreads() {
+  if (!t_sched || t_sched->now < 0) {
+    fail(cudaErrorLaunchFailure, "__syncthreads outside a kernel");
+    return;
+  }
+  wait_here(State::AtBlockSync);
+}
+
+void run_grid(dim3 grid, dim3 block, const std::function<void()>& body) {
+  std::lock_guard<std::mutex> lock(g_mutex);
+  if (g_error) return;  // a faulted context runs nothing more
+  const uint64_t nb = (uint64_t)grid.x * grid.y * grid.z, nt = (uint64_t)block.x * block.y * block.z;
+  if (nb == 0 || nt == 0 || nt > 1024 || grid.y > 65535 || grid.z > 65535 || block.z > 64 ||
+      grid.x > 0x7fffffffu) {
+    fail(cudaErrorInvalidConfiguration, "invalid configuration argument (launch of " + std::to_string(nb) +
+                                            " blocks of " + std::to_string(nt) + " threads)");
+    return;
+  }
+  Scheduler s;
+  Scheduler* prev = t_sched;
+  t_sched = &s;
+  s.ensure(nt);
+  s.body = &body;
+  ++g_open;
+  if (g_open == 1) protect_all(PROT_READ | PROT_WRITE);
+  const unsigned warps = (unsigned)((nt + 31) / 32);
+  for (unsigned bz = 0; bz < grid.z && !s.aborted; ++bz)
+    for (unsigned by = 0; by < grid.y && !s.aborted; ++by)
+      for (unsigned bx = 0; bx < grid.x && !s.aborted; ++bx) {
+        for (uint64_t i = 0; i < nt; ++i) {
+          Lane& l = s.lanes[i];
+          l.idx.thread = uint3{(unsigned)(i % block.x), (unsigned)(i / block.x % block.y),
+                               (unsigned)(i / ((uint64_t)block.x * block.y))};
+          l.idx.block = uint3{bx, by, bz};
+          l.idx.block_dim = block;
+          l.idx.grid_dim = grid;
+          l.state = State::Ready;
+          make_context(l.ctx, s.stacks[i] + page(), kStack, lane_entry);
+        }
+        run_block(s, (size_t)nt, warps);
+      }
+  if (--g_open == 0) protect_all(PROT_NONE);
+  t_sched = prev;
+}
+
+// ---- device memory
+
+void* device_alloc(size_t bytes) {
+  install_handler();
+  const size_t body = (bytes + page() - 1) / page() * page();
+  const size_t mapped = body + page();  // + the guard page
+  void* m = mmap(nullptr, mapped, PROT_NONE, MAP_PRIVATE | MAP_ANONYMOUS | MAP_NORESERVE, -1, 0);
+  if (m == MAP_FAILED) return nullptr;
+  Allocation a;
+  a.base = (char*)m;
+  a.mapped = mapped;
+  // the end as near the guard page as 16-byte alignment lets it be (cudaMalloc's alignment is
+  // larger; nothing here needs more than 8)
+  a.p = a.base + ((body - bytes) & ~(size_t)15);
+  a.bytes = bytes;
+  a.id = g_next_id++;
+  if (g_open) mprotect(a.base, body, PROT_READ | PROT_WRITE);
+  g_allocs[(uintptr_t)a.p] = a;
+  return a.p;
+}
+
+void device_free(void* p) {
+  auto it = g_allocs.find((uintptr_t)p);
+  if (it == g_allocs.end()) {
+    fail(cudaErrorInvalidValue, "cudaFree of a pointer cudaMalloc did not return");
+    return;
+  }
+  munmap(it->second.base, it->second.mapped);
+  g_allocs.erase(it);
+}
+
+bool in_device(const void* p, size_t n) {
+  const Allocation* a = find(p);
+  if (!a) return false;
+  const char* c = (const char*)p;
+  return c >= a->p && (size_t)(c - a->p) <= a->bytes && n <= a->bytes - (size_t)(c - a->p);
+}
+
+bool touches_device(const void* p) { return find(p) != nullptr; }
+
+DeviceOpen::DeviceOpen() {
+  if (g_open++ == 0) protect_all(PROT_READ | PROT_WRITE);
+}
+DeviceOpen::~DeviceOpen() {
+  if (--g_open == 0) protect_all(PROT_NONE);
+}
+
+int require_device(const void* p, size_t n, const char* what) {
+  if (n == 0) return 0;
+  if (in_device(p, n)) return 0;
+  fail(cudaErrorIllegalAddress, std::string(what) + ": " + std::to_string(n) + " bytes that are not inside one device "
+                                    "allocation (an illegal address on a GPU)");
+  return cudaErrorIllegalAddress;
+}
+
+}  // namespace sdprt_emu
+
+// ---- the runtime's calls
+
+using namespace sdprt_emu;
+
+struct sdprt_emu_event {
+  std::chrono::steady_clock::time_point t;
+};
+
+namespace {
+cudaError_t sticky() { return (cudaError_t)sticky_error(); }
+cudaError_t failed(cudaError_t e, const std::string& what) {
+  fail(e, what);
+  return sticky();
+}
+}  // namespace
+
+cudaError_t cudaGetDeviceCount(int* n) {
+  *n = 1;
+  return cudaSuccess;
+}
+
+cudaError_t cudaGetDeviceProperties(cudaDeviceProp* p, int device) {
+  if (device != 0) return cudaErrorInvalidValue;
+  memset(p, 0, sizeof *p);
+  snprintf(p->name, sizeof p->name, "host emulation (SDPRT_CUDA_EMU build)");
+  p->totalGlobalMem = (size_t)1 << 34;
+  p->major = 9;
+  return cudaSuccess;
+}
+
+cudaError_t cudaGetLastError() { return sticky(); }  // sticky: the context stays faulted
+cudaError_t cudaPeekAtLastError() { return sticky(); }
+
+const char* cudaGetErrorString(cudaError_t e) {
+  if (e == cudaSuccess) return "no error";
+  if (e == (cudaError_t)sticky_error()) return error_message();
+  switch (e) {
+    case cudaErrorInvalidValue: return "invalid argument";
+    case cudaErrorMemoryAllocation: return "out of memory";
+    case cudaErrorInvalidConfiguration: return "invalid configuration argument";
+    case cudaErrorIllegalAddress: return "an illegal memory access was encountered";
+    case cudaErrorLaunchFailure: return "unspecified launch failure";
+    default: return "unknown error";
+  }
+}
+
+cudaError_t cudaDeviceSynchronize() { return sticky(); }
+
+cudaError_t cudaMalloc(void** p, size_t bytes) {
+  std::lock_guard<std::mutex> lock(g_mutex);
+  if (sticky_error()) return sticky();
+  *p = nullptr;
+  if (bytes == 0) return cudaSuccess;
+  *p = device_alloc(bytes);
+  return *p ? cudaSuccess : cudaErrorMemoryAllocation;  // not sticky on a GPU either
+}
+
+cudaError_t cudaFree(void* p) {
+  std::lock_guard<std::mutex> lock(g_mutex);
+  if (!p) return sticky();
+  device_free(p);
+  return sticky();
+}
+
+cudaError_t cudaMemcpy(void* dst, const void* src, size_t bytes, cudaMemcpyKind kind) {
+  std::lock_guard<std::mutex> lock(g_mutex);
+  if (sticky_error()) return sticky();
+  if (bytes == 0) return cudaSuccess;
+  const bool dd = kind == cudaMemcpyHostToDevice || kind == cudaMemcpyDeviceToDevice;
+  const bool sd = kind == cudaMemcpyDeviceToHost || kind == cudaMemcpyDeviceToDevice;
+  if (kind < cudaMemcpyHostToHost || kind > cudaMemcpyDeviceToDevice) return failed(cudaErrorInvalidValue, "cudaMemcpy: bad kind");
+  if (dd ? !in_device(dst, bytes) : touches_device(dst))
+    return failed(cudaErrorInvalidValue, std::string("cudaMemcpy: the destination of ") + std::to_string(bytes) +
+                                             " bytes is " + (dd ? "not inside one device allocation" : "device memory") +
+                                             ", against the copy's kind");
+  if (sd ? !in_device(src, bytes) : touches_device(src))
+    return failed(cudaErrorInvalidValue, std::string("cudaMemcpy: the source of ") + std::to_string(bytes) +
+                                             " bytes is " + (sd ? "not inside one device allocation" : "device memory") +
+                                             ", against the copy's kind");
+  DeviceOpen open;
+  memmove(dst, src, bytes);
+  return cudaSuccess;
+}
+
+cudaError_t cudaMemset(void* p, int value, size_t bytes) {
+  std::lock_guard<std::mutex> lock(g_mutex);
+  if (sticky_error()) return sticky();
+  if (bytes == 0) return cudaSuccess;
+  if (!in_device(p, bytes))
+    return failed(cudaErrorInvalidValue, "cudaMemset: " + std::to_string(bytes) + " bytes not inside one device allocation");
+  DeviceOpen open;
+  memset(p, value, bytes);
+  return cudaSuccess;
+}
+
+cudaError_t cudaEventCreate(cudaEvent_t* e) {
+  *e = new sdprt_emu_event{std::chrono::steady_clock::now()};
+  return cudaSuccess;
+}
+cudaError_t cudaEventDestroy(cudaEvent_t e) {
+  delete e;
+  return cudaSuccess;
+}
+cudaError_t cudaEventRecord(cudaEvent_t e, cudaStream_t) {
+  e->t = std::chrono::steady_clock::now();  // launches finish before they return: now is when
+  return sticky();
+}
+cudaError_t cudaEventSynchronize(cudaEvent_t) { return sticky(); }
+cudaError_t cudaEventElapsedTime(float* ms, cudaEvent_t a, cudaEvent_t b) {
+  *ms = std::chrono::duration<float, std::milli>(b->t - a->t).count();
+  return sticky();
+}
+
+namespace sdprt_emu {
+// for the emulator's own checks (emu_checks.cpp): a fresh context after a deliberate failure
+void reset_for_checks() {
+  g_error = 0;
+  g_message.clear();
+}
+}  // namespace sdprt_emu

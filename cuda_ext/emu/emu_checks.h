@@ -1,0 +1,17 @@
+// The emulated device's own checks (tests/test_cuda_emu.py): that it catches what it promises to.
+#pragma once
+#include <string>
+#include <utility>
+#include <vector>
+
+namespace sdprt {
+
+// (scenario, what the emulated device said) for each misuse it must refuse, and the ballot and
+// shared-memory results of a well-formed kernel, "ok" or what was wrong; clears the sticky error
+// after each.
+std::vector<std::pair<std::string, std::string>> cuda_emu_checks();
+// Faults on purpose (the process dies): 0 the host reads device memory, 1 a kernel reads one
+// element past the end of an allocation.
+void cuda_emu_fault(int kind);
+
+}  // namespace sdprt

@@ -1,0 +1,98 @@
+// The emulated device: what cuda_runtime.h and cub/cub.cuh of this folder are built on.
+//
+// Why: no session of this project has had a GPU for long, and the CUDA backend's host code and
+// kernels (cuda_ext/cuda) are compiled by nvcc here but never run. A build with SDPRT_CUDA_EMU=ON
+// compiles those same files with g++ against this folder's headers, so that the tests of the cuda
+// backend (tests/test_cuda.py) run them on the host: every kernel, every launch, copy, scan, sort
+// and run-length encoding of cuda_bake and cuda_retrace, with the device's rules checked where a
+// slip would be silent on the host. It cannot say what a GPU's floats or timing do; it is a
+// test build, never a backend (sdprt reports the device as emulated and never picks it itself).
+//
+// What it checks:
+// - each lane of a block is a fiber of its own (ucontext), run one block at a time; a warp's lanes
+//   meet at __syncwarp and __ballot_sync (full masks only, as this project uses), a block's at
+//   __syncthreads; a lane that leaves while the rest of its warp waits at a full-mask sync, or a
+//   sync no lane can reach, is a launch failure (undefined or a hang on a GPU);
+// - device memory lives in mappings of its own, each ending at a guard page (a read or write past
+//   the end faults at once), and is inaccessible to the host outside the emulated device's work
+//   (launches, copies, memsets, the library calls): a host dereference of a device pointer faults,
+//   and the fault handler names the allocation before the process dies;
+// - copies check that their pointers lie where their kind says (cudaMemcpyHostToDevice: the
+//   destination inside one device allocation, the source outside any), with the byte count inside
+//   the allocation; the library calls check their device ranges the same way;
+// - a failed launch or call leaves a sticky error that every later call returns, as a device
+//   context does after a fault (the host code's check() then throws with its message);
+// - launch shapes: no empty grid, at most 1024 threads a block.
+#pragma once
+#include <cstddef>
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <tuple>
+#include <utility>
+
+struct uint3 {
+  unsigned x, y, z;
+};
+struct dim3 {
+  unsigned x, y, z;
+  dim3(unsigned a = 1, unsigned b = 1, unsigned c = 1) : x(a), y(b), z(c) {}
+};
+
+namespace sdprt_emu {
+
+struct LaneIndex {
+  uint3 thread, block;
+  dim3 block_dim, grid_dim;
+};
+// the index of the lane that runs now (set by the scheduler before it resumes a lane)
+const LaneIndex& current();
+
+// 0 or the sticky error's code (a cudaError_t), and its message
+int sticky_error();
+const char* error_message();
+// records a failure of the emulated device (the first one sticks)
+void fail(int code, const std::string& what);
+
+// runs body on every lane of every block of the grid
+void run_grid(dim3 grid, dim3 block, const std::function<void()>& body);
+
+unsigned ballot(unsigned mask, bool pred);
+void syncwarp(unsigned mask);
+void syncthreads();
+
+// device memory
+void* device_alloc(size_t bytes);
+void device_free(void* p);
+// bytes [p, p + n) inside one live device allocation
+bool in_device(const void* p, size_t n);
+// anywhere inside a live device allocation
+bool touches_device(const void* p);
+// while alive, device memory is readable and writable (the emulated device at work)
+struct DeviceOpen {
+  DeviceOpen();
+  ~DeviceOpen();
+  DeviceOpen(const DeviceOpen&) = delete;
+  DeviceOpen& operator=(const DeviceOpen&) = delete;
+};
+// 0 when [p, p + n) is device memory, else records and returns an illegal-address error
+int require_device(const void* p, size_t n, const char* what);
+
+// kernel<<<grid, block>>>(args...) as SDPRT_LAUNCH(kernel, grid, block)(args...): the arguments
+// converted to the kernel's parameters and copied, as a launch does
+template <class... P>
+struct Launch {
+  void (*kernel)(P...);
+  dim3 grid, block;
+  template <class... A>
+  void operator()(A&&... a) const {
+    const std::tuple<P...> args(std::forward<A>(a)...);
+    run_grid(grid, block, [&] { std::apply(kernel, args); });
+  }
+};
+template <class... P>
+Launch<P...> launcher(void (*kernel)(P...), dim3 grid, dim3 block) {
+  return Launch<P...>{kernel, grid, block};
+}
+
+}  // namespace sdprt_emu
