@@ -396,6 +396,33 @@ def test_a_grid_update_past_the_memory_available_is_refused(monkeypatch):
     assert g.update(big, 2) == 2 and g.entries > 1_000_000
 
 
+def test_a_grid_update_whose_lists_outgrow_the_memory_is_refused_before_it_changes(monkeypatch):
+    # One small triangle moves into a cell that holds 100,000 others: what it enters is a few
+    # entries, but the cell's list outgrows its room and moves, ~800 KB. Under a 200 KB limit the
+    # update is refused before anything changes (it had been checked only after the grid had begun
+    # to change); the same update runs once the memory is there, and again back, to the same grid.
+    from sdprt import _core
+
+    rng = np.random.default_rng(0)
+    c = rng.uniform(0.2, 0.8, size=(100_000, 1, 3))
+    cluster = (c + rng.uniform(-0.01, 0.01, size=(100_000, 3, 3))).reshape(-1, 3)
+    mover = np.array([[5.4, 0.4, 0.4], [5.5, 0.4, 0.4], [5.4, 0.5, 0.4]])
+    v = np.vstack([cluster, mover]).astype(np.float32)
+    f = np.arange(len(v), dtype=np.int32).reshape(-1, 3)
+    g = _core.Grid(v, f, None, 1.0, 2)
+    before = g.entries
+    moved = v.copy()
+    moved[-3:, 0] -= 5.0  # into the cluster's cell
+    monkeypatch.setenv("SDPRT_MEMORY_LIMIT", "200K")
+    with pytest.raises(ValueError, match=r"the lists of \d+ dirty cells \(up to \d+ entries\) would need about "
+                                         r".*larger cell size"):
+        g.update(moved, 2)
+    assert g.entries == before
+    monkeypatch.delenv("SDPRT_MEMORY_LIMIT")
+    assert g.update(moved, 2) == 1 and g.entries == before
+    assert g.update(v, 2) == 1 and g.entries == before
+
+
 def test_bad_points_are_refused(tmp_path):
     m = trimesh.creation.icosphere(1)
     with pytest.raises(ValueError, match="unit vector"):

@@ -601,6 +601,46 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   }
   std::vector<KeyTri> ins = bin([&](int64_t i) { return (const float*)new_tri.data() + 9 * i; },
                                 [&](int64_t i) { return (const int*)new_range.data() + 6 * i; });
+  if (nt > 1) {
+    if (!same) __gnu_parallel::sort(rem.begin(), rem.end());
+    __gnu_parallel::sort(ins.begin(), ins.end());
+  } else {
+    if (!same) std::sort(rem.begin(), rem.end());
+    std::sort(ins.begin(), ins.end());
+  }
+  // the dirty cells: every cell a moved triangle left or entered
+  std::vector<uint64_t> dirty_keys;
+  dirty_keys.reserve(rem.size() + ins.size());
+  {
+    size_t i = 0, j = 0;
+    while (i < rem.size() || j < ins.size()) {
+      uint64_t k;
+      if (j >= ins.size() || (i < rem.size() && rem[i].key <= ins[j].key)) k = rem[i].key;
+      else k = ins[j].key;
+      if (dirty_keys.empty() || dirty_keys.back() != k) dirty_keys.push_back(k);
+      while (i < rem.size() && rem[i].key == k) ++i;
+      while (j < ins.size() && ins[j].key == k) ++j;
+    }
+  }
+  // What the pool may grow by, bounded before anything changes (the lists' starts are 32-bit, and
+  // the memory must be there): a dirty cell that outgrows its room moves to a new place of twice
+  // its new length, which is at most its old length plus what enters it; the table's rebuild only
+  // compacts the pool.
+  {
+    uint64_t kept = 0;
+    for (uint64_t k : dirty_keys) {
+      int xyz[3];
+      key_cell(k, xyz);
+      const int64_t sl = find_slot(keys_.data(), mask_, xyz[0], xyz[1], xyz[2]);
+      if (sl >= 0) kept += count_[sl];
+    }
+    const uint64_t bound = 2 * (kept + (uint64_t)ins.size());
+    check_entry_count((uint64_t)pool_.size() + bound);
+    require_memory(bound * sizeof(uint32_t),
+                   "the lists of " + std::to_string(dirty_keys.size()) + " dirty cells (up to " + std::to_string(bound) +
+                       " entries)",
+                   "choose a larger cell size");
+  }
   // their corners as they were (moved_tri_[1]) and as they are ([0]), for moved_triangles
   auto keep_corners = [&](std::vector<float>& out) {
     out.resize(9 * (size_t)m);
@@ -616,29 +656,9 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int64_t i = 0; i < m; ++i) std::copy(new_tri.data() + 9 * i, new_tri.data() + 9 * i + 9, tri_.data() + 9 * (size_t)moved[i]);
   moved_tri_[0] = std::move(new_tri);
-  if (nt > 1) {
-    if (!same) __gnu_parallel::sort(rem.begin(), rem.end());
-    __gnu_parallel::sort(ins.begin(), ins.end());
-  } else {
-    if (!same) std::sort(rem.begin(), rem.end());
-    std::sort(ins.begin(), ins.end());
-  }
   bins_moved_ = moved;
   bins_ = ins;
-  // the dirty cells: every cell a moved triangle left or entered
-  dirty_keys_.clear();
-  dirty_keys_.reserve(rem.size() + ins.size());
-  {
-    size_t i = 0, j = 0;
-    while (i < rem.size() || j < ins.size()) {
-      uint64_t k;
-      if (j >= ins.size() || (i < rem.size() && rem[i].key <= ins[j].key)) k = rem[i].key;
-      else k = ins[j].key;
-      if (dirty_keys_.empty() || dirty_keys_.back() != k) dirty_keys_.push_back(k);
-      while (i < rem.size() && rem[i].key == k) ++i;
-      while (j < ins.size() && ins[j].key == k) ++j;
-    }
-  }
+  dirty_keys_ = std::move(dirty_keys);
   // cells entered for the first time get a slot (grow the table past half full)
   if (2 * (n_cells_ + dirty_keys_.size()) > (uint64_t)mask_ + 1) rebuild_table(n_cells_ + dirty_keys_.size());
   std::vector<int64_t> slot(dirty_keys_.size());
@@ -669,8 +689,7 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   }
   for (size_t c = 0; c < nd; ++c) grow[c + 1] += grow[c];
   const size_t base = pool_.size();
-  // the lists' starts are 32-bit (reached only near 2^32 entries, after the grid has begun to change:
-  // it is then left inconsistent, but nothing is written out of bounds)
+  // within the bound checked before the grid changed (a guard: it cannot fire)
   check_entry_count(base + grow[nd]);
   pool_.resize(base + grow[nd]);
 #pragma omp parallel for num_threads(nt) schedule(dynamic, 64)

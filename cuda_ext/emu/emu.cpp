@@ -363,7 +363,12 @@ void* device_alloc(size_t bytes) {
   a.p = a.base + ((body - bytes) & ~(size_t)15);
   a.bytes = bytes;
   a.id = g_next_id++;
-  if (g_open) mprotect(a.base, body, PROT_READ | PROT_WRITE);
+  // cudaMalloc's memory holds whatever was there: poisoned here, so that a kernel or copy that
+  // reads what nothing wrote gets garbage (counts near 2.8e9, floats near -2.9e-16) and not the
+  // zeros of a fresh mapping, which would hide it
+  mprotect(a.base, body, PROT_READ | PROT_WRITE);
+  memset(a.p, 0xA5, bytes);
+  if (!g_open) mprotect(a.base, body, PROT_NONE);
   g_allocs[(uintptr_t)a.p] = a;
   return a.p;
 }
