@@ -207,3 +207,68 @@ def test_cuda_shipped_scene_incremental_equals_full(tmp_path):
             assert p.returncode == 0, p.stderr
             out[inc] = np.load(o)["bits"]
         assert np.array_equal(out[False], out[True]), name
+
+
+@gpu
+@pytest.mark.gpu
+@pytest.mark.parametrize("seed", range(3))
+def test_cuda_grid_mirror_copies_only_what_an_update_changed(seed):
+    """The device keeps its mirror of a host grid between retraces and brings it up to date from
+    the update's record of what it changed (cuda_mirror_stats counts the copies and bytes): after
+    each small move the same bits and changed words as the host-run rule over the host grid, and
+    a fraction of the whole grid's bytes; two updates without a retrace between them, or a move
+    large enough to re-lay the table, copy it whole, with the same bits."""
+    from sdprt import _core, designs
+    from sdprt.mesh import area_weighted_normals
+    from sdprt.visibility import offset_scale
+
+    rng = np.random.default_rng(seed)
+    x, _ = designs.load(9)
+    W = (len(x) + 31) // 32
+    # a small ball (80 triangles) over a finely cut floor (3,072): an update touches a few cells
+    floor = trimesh.creation.box((4, 0.1, 4)).subdivide().subdivide().subdivide().subdivide()
+    ball = trimesh.creation.icosphere(1, radius=0.2)
+    ball.apply_translation([0, 0.4, 0])
+    n_floor = len(floor.vertices)
+    v = np.concatenate([floor.vertices, ball.vertices]).astype(np.float32)
+    f = np.concatenate([floor.faces, ball.faces + n_floor]).astype(np.int32)
+    obj = np.concatenate([np.zeros(len(floor.faces)), np.ones(len(ball.faces))]).astype(np.int32)
+    ex = np.concatenate([np.zeros(n_floor), np.ones(len(ball.vertices))]).astype(np.int32)
+    nrm = np.ascontiguousarray(np.concatenate([area_weighted_normals(floor.vertices, floor.faces),
+                                               area_weighted_normals(ball.vertices, ball.faces)]))
+    scale = offset_scale(v)
+    g = _core.Grid(v, f, obj, 0.0, 1)
+    dev = np.zeros((len(v), W), np.uint32)
+    _core.cuda_retrace(g, np.ascontiguousarray(v), nrm, x, dev, None, 0, len(v), np.inf, scale, ex)
+    ref = dev.copy()
+    s0 = _core.cuda_mirror_stats(g)
+    assert s0["full_copies"] == 1 and s0["incremental"] == 0 and s0["bytes_last"] > 0
+    whole = s0["bytes_last"]
+    moved = np.zeros(len(v), np.uint8)
+    moved[n_floor:] = 1
+    cur = v.copy()
+
+    def step(shift, retrace=True):
+        nonlocal cur
+        cur = cur.copy()
+        cur[n_floor:] += shift.astype(np.float32)
+        g.update(cur, 1)
+        if not retrace:
+            return
+        pos = np.ascontiguousarray(cur)
+        s_dev, ch_dev = _core.cuda_retrace(g, pos, nrm, x, dev, moved, 0, len(v), np.inf, scale, ex)
+        s_rule, ch_rule = _core.retrace_rule(g, pos, nrm, x, ref, moved, 0, len(v), np.inf, scale, ex)
+        assert np.array_equal(dev, ref) and list(ch_dev) == list(ch_rule) and s_dev == s_rule
+
+    for k in range(4):
+        step(rng.uniform(-0.05, 0.05, 3))
+        s = _core.cuda_mirror_stats(g)
+        assert s["full_copies"] == 1 and s["incremental"] == k + 1
+        assert 0 < s["bytes_last"] < whole / 4, (s["bytes_last"], whole)
+    step(rng.uniform(-0.05, 0.05, 3), retrace=False)
+    step(rng.uniform(-0.05, 0.05, 3))  # two updates since the mirror's generation: copied whole
+    s = _core.cuda_mirror_stats(g)
+    assert s["full_copies"] == 2 and s["incremental"] == 4
+    step(np.array([40.0, 0.0, 0.0]))  # far away: new cells past the table's room, re-laid
+    s = _core.cuda_mirror_stats(g)
+    assert s["generation"] == 8 and s["full_copies"] + s["incremental"] == 7

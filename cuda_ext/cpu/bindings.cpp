@@ -408,6 +408,20 @@ NB_MODULE(_core, m) {
         "threads"_a = 0,
         "retrace on the CUDA device over a mirror of the host grid; moved=None traces every ray of every "
         "receiver (a full trace). Returns (stats, changed word indices). threads: unused.");
+  m.def("cuda_mirror_stats",
+        [](const HostGrid& g) {
+          const CudaMirrorStats s = cuda_mirror_stats(g);
+          nb::dict d;
+          d["generation"] = s.generation;
+          d["full_copies"] = s.full_copies;
+          d["incremental"] = s.incremental;
+          d["bytes_last"] = s.bytes_last;
+          d["bytes_total"] = s.bytes_total;
+          return d;
+        },
+        "grid"_a,
+        "the device's mirror of this grid (cuda_retrace): the generation it mirrors, how often it was copied "
+        "whole or brought up to date from one update, and the grid's bytes copied to the device");
   m.def("retrace_rule", device_rule(retrace_rule_host),
         "grid"_a, "positions"_a, "normals"_a, "directions"_a, "bits"_a, "moved"_a, "r0"_a, "r1"_a,
         "tmax"_a, "scale"_a, "exclude"_a = nb::none(), "mask"_a = nb::none(), "order"_a = nb::none(),

@@ -262,6 +262,10 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   clear_dirty();
   stats_.seconds = now() - t_start;
   stats_.entries = n_entries;
+  ++generation_;
+  changed_all_ = changed_dist_ = true;
+  changed_slots_.clear();
+  changed_tris_.clear();
   stats_.cells = n_cells;
 }
 
@@ -314,6 +318,7 @@ void HostGrid::refresh_distance(const int* lo, const int* hi, int threads) {
     if (r0[a] > r1[a]) return;
   }
   chessboard_transform(dist_.data(), odims_, r0, r1, threads);
+  for (int a = 0; a < 3; ++a) changed_dist_lo_[a] = r0[a], changed_dist_hi_[a] = r1[a];
 }
 
 void chessboard_transform(uint8_t* field, const int* dims, const int* r0, const int* r1, int threads) {
@@ -471,6 +476,19 @@ void HostGrid::clear_dirty() {
   for (int a = 0; a < 3; ++a) dlo_[a] = 0, dhi_[a] = -1;
 }
 
+HostGrid::LastChange HostGrid::last_change() const {
+  LastChange c;
+  c.generation = generation_;
+  c.all = changed_all_;
+  c.dist = changed_dist_;
+  for (int a = 0; a < 3; ++a) c.dist_lo[a] = changed_dist_lo_[a], c.dist_hi[a] = changed_dist_hi_[a];
+  c.slots = changed_slots_.data();
+  c.n_slots = changed_slots_.size();
+  c.tris = changed_tris_.data();
+  c.n_tris = changed_tris_.size();
+  return c;
+}
+
 uint64_t HostGrid::entries() const {
   uint64_t s = 0;
   for (size_t i = 0; i < keys_.size(); ++i)
@@ -554,6 +572,7 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   }
   if (moved.empty()) return 0;
   bvh_ready_ = false;
+  bool relaid = false;  // the table rebuilt below (grown, or compacted)
   const GridView g = view();
   const int64_t m = (int64_t)moved.size();
   // (cell, triangle) pairs of the moved triangles with corners corners_of(i), each binned within
@@ -626,6 +645,7 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   // the memory must be there): a dirty cell that outgrows its room moves to a new place of twice
   // its new length, which is at most its old length plus what enters it; the table's rebuild only
   // compacts the pool.
+  size_t fresh = 0;  // cells that have no slot yet
   {
     uint64_t kept = 0;
     for (uint64_t k : dirty_keys) {
@@ -633,6 +653,7 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
       key_cell(k, xyz);
       const int64_t sl = find_slot(keys_.data(), mask_, xyz[0], xyz[1], xyz[2]);
       if (sl >= 0) kept += count_[sl];
+      else ++fresh;
     }
     const uint64_t bound = 2 * (kept + (uint64_t)ins.size());
     check_entry_count((uint64_t)pool_.size() + bound);
@@ -659,8 +680,12 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   bins_moved_ = moved;
   bins_ = ins;
   dirty_keys_ = std::move(dirty_keys);
-  // cells entered for the first time get a slot (grow the table past half full)
-  if (2 * (n_cells_ + dirty_keys_.size()) > (uint64_t)mask_ + 1) rebuild_table(n_cells_ + dirty_keys_.size());
+  // cells entered for the first time get a slot (grow the table past half full; the cells that
+  // have one already do not count, or most updates of a small grid re-laid its table)
+  if (2 * (n_cells_ + fresh) > (uint64_t)mask_ + 1) {
+    rebuild_table(n_cells_ + fresh);
+    relaid = true;
+  }
   std::vector<int64_t> slot(dirty_keys_.size());
   for (size_t c = 0; c < dirty_keys_.size(); ++c) slot[c] = insert_key(dirty_keys_[c]);
 
@@ -735,11 +760,17 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
       for (int a = 0; a < 3; ++a) nlo[a] -= kMaxSkip, nhi[a] += kMaxSkip;
       refresh_distance(nlo, nhi, threads);
     }
+    changed_dist_ = any;
   }
   if (pool_.size() > 4 * (size_t)stats_.entries + (1u << 16)) {
     rebuild_table(n_cells_);
     stats_.entries = pool_.size();
+    relaid = true;
   }
+  ++generation_;
+  changed_all_ = relaid;
+  changed_slots_.assign(slot.begin(), slot.end());
+  changed_tris_ = moved;
 
   // the dirty set as a small hash set with its bounding box
   dirty_mask_ = (uint32_t)(next_pow2(2 * nd + 1) - 1);

@@ -7,6 +7,7 @@
 
 #include "beam_cpu.h"
 
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -87,6 +88,24 @@ class HostGrid {
   // Vertex positions currently binned (float32, V x 3).
   const std::vector<float>& positions() const { return verts_; }
 
+  // What the last build or update changed, for a device mirror of arrays() (retrace_cuda.cu): a
+  // mirror of the grid as it was just before (generation - 1) brings itself up to date from this
+  // alone, any other copies everything. The dirty set is not in it (it is made anew each update).
+  struct LastChange {
+    uint64_t generation;  // 1 after the build, + 1 for each update that moved something
+    bool all;             // a build, or the table re-laid (grown or compacted): keys, lists, all
+    bool dist;            // the distance field changed (cells became occupied), within
+    int dist_lo[3], dist_hi[3];  // these field cells (inclusive; field coordinates, as field_index's)
+    const int64_t* slots;  // the table slots whose key, start or count changed, and so their lists
+    size_t n_slots;
+    const int32_t* tris;  // the triangles whose corners changed
+    size_t n_tris;
+  };
+  LastChange last_change() const;
+  // The device's mirror of this grid, kept between retraces (type-erased: the host code does not
+  // know CUDA; freed with the grid).
+  std::shared_ptr<void>& device_mirror() const { return device_mirror_; }
+
  private:
   void fill_triangles(int threads);  // tri_ from verts_ and faces_
   void rebuild_table(size_t min_cells);
@@ -143,6 +162,12 @@ class HostGrid {
   int dlo_[3] = {0, 0, 0}, dhi_[3] = {-1, -1, -1};
 
   GridBuildStats stats_;
+  uint64_t generation_ = 0;
+  bool changed_all_ = true, changed_dist_ = true;
+  int changed_dist_lo_[3] = {0, 0, 0}, changed_dist_hi_[3] = {-1, -1, -1};  // field cells refresh_distance rewrote
+  std::vector<int64_t> changed_slots_;
+  std::vector<int32_t> changed_tris_;  // (moved_ is cleared with the dirty set)
+  mutable std::shared_ptr<void> device_mirror_;
   mutable HostBvh bvh_;
   mutable bool bvh_ready_ = false;
 };

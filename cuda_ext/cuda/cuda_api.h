@@ -67,4 +67,16 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
 TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t* moved, bool all_moved,
                         int64_t r0, int64_t r1, uint32_t* bits, std::vector<uint64_t>* changed);
 
+// The device's mirror of a host grid, kept between cuda_retrace calls (HostGrid::device_mirror):
+// after an update it copies only what the update changed (HostGrid::last_change), everything
+// only after a build, a re-laid table or a missed update.
+struct CudaMirrorStats {
+  uint64_t generation = 0;     // the host grid's generation it mirrors (0: none yet)
+  uint64_t full_copies = 0;    // times the grid's arrays were copied whole
+  uint64_t incremental = 0;    // times it was brought up to date from one update's changes
+  uint64_t bytes_last = 0;     // bytes of the grid copied to the device by the last retrace
+  uint64_t bytes_total = 0;    // (the receivers' inputs and the bits are not counted)
+};
+CudaMirrorStats cuda_mirror_stats(const HostGrid& grid);
+
 }  // namespace sdprt

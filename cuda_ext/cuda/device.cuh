@@ -4,6 +4,7 @@
 
 #include <stdexcept>
 #include <string>
+#include <utility>
 
 // kernel<<<grid, block>>>(args) written so that the emulated device (cuda_ext/emu, a g++ build of
 // these same files for the tests) can launch it too: SDPRT_LAUNCH(kernel, grid, block)(args)
@@ -44,6 +45,15 @@ struct DeviceBuffer {
   void upload(const T* h, size_t count) {
     alloc(count);
     if (count) check(cudaMemcpy(p, h, count * sizeof(T), cudaMemcpyHostToDevice), "upload");
+  }
+  // count elements from the host into [at, at + count), without reallocating
+  void write(size_t at, const T* h, size_t count) {
+    if (at + count > n) throw std::logic_error("DeviceBuffer::write past the end");
+    if (count) check(cudaMemcpy(p + at, h, count * sizeof(T), cudaMemcpyHostToDevice), "upload");
+  }
+  void swap(DeviceBuffer& o) {
+    std::swap(p, o.p);
+    std::swap(n, o.n);
   }
 };
 

@@ -5,6 +5,8 @@
 #include <cuda_runtime.h>
 
 #include <algorithm>
+#include <memory>
+#include <mutex>
 #include <numeric>
 #include <stdexcept>
 #include <vector>
@@ -19,47 +21,211 @@ namespace sdprt {
 
 namespace {
 
-// The host grid's arrays on the device, and the two views of them.
+// The host grid's arrays on the device, and the two views of them, kept between retraces (in the
+// grid's device_mirror) and brought up to date from the host's record of what its last update
+// changed: the table slots it touched (their keys, starts and counts, and their lists in the pool),
+// the corners of the triangles that moved, and the distance field where cells became occupied.
+// The dirty set is small and made anew by every update: copied whole each time.
 struct DeviceGridMirror {
   DeviceBuffer<uint64_t> keys, dirty_keys;
   DeviceBuffer<uint32_t> start, count, pool, dirty_start, dirty_count, dirty_pool;
   DeviceBuffer<float> tri;
   DeviceBuffer<int32_t> objects;
   DeviceBuffer<uint8_t> dist, dirty_dist;
+  size_t n_pool = 0;  // entries of the pool in use (its buffer has room to grow)
+  CudaMirrorStats stats;
   GridView g{}, dirty{};
+  std::mutex busy;  // one retrace at a time over one mirror (the caller has released the GIL)
 
-  explicit DeviceGridMirror(const HostGrid& h) {
-    const GridArrays a = h.arrays();
-    keys.upload(a.keys, a.n_slots);
-    start.upload(a.start, a.n_slots);
-    count.upload(a.count, a.n_slots);
-    pool.upload(a.pool, a.n_pool);
-    tri.upload(a.tri, a.n_tri_floats);
-    if (a.tri_object) objects.upload(a.tri_object, a.n_objects);
-    if (a.dist) dist.upload(a.dist, a.n_dist);
-    dirty_keys.upload(a.dirty_keys, a.n_dirty_slots);
-    dirty_start.upload(a.dirty_start, a.n_dirty_slots);
-    dirty_count.upload(a.dirty_count, a.n_dirty_slots);
-    if (a.n_dirty_pool) dirty_pool.upload(a.dirty_pool, a.n_dirty_pool);
-    if (a.dirty_dist) dirty_dist.upload(a.dirty_dist, a.n_dirty_dist);
-    g = h.view();
-    g.keys = keys.p;
-    g.start = start.p;
-    g.count = count.p;
-    g.tri_index = pool.p;
-    g.tri = tri.p;
-    g.tri_object = a.tri_object ? objects.p : nullptr;
-    g.dist = a.dist ? dist.p : nullptr;
-    dirty = h.dirty_view();
-    dirty.keys = dirty_keys.p;
-    dirty.start = dirty_start.p;
-    dirty.count = dirty_count.p;
-    dirty.tri_index = a.n_dirty_pool ? dirty_pool.p : nullptr;
-    dirty.tri = tri.p;
-    dirty.tri_object = g.tri_object;
-    dirty.dist = a.dirty_dist ? dirty_dist.p : nullptr;
+  void sync(const HostGrid& h);
+
+ private:
+  uint64_t bytes_ = 0;
+  template <class T>
+  void copy(DeviceBuffer<T>& b, const T* src, size_t n) {
+    b.upload(src, n);
+    bytes_ += n * sizeof(T);
   }
+  void copy_pool(const GridArrays& a);
+  void apply(const HostGrid& h, const GridArrays& a, const HostGrid::LastChange& c);
 };
+
+__global__ void scatter_slots(const int64_t* at, const uint64_t* key, const uint32_t* st, const uint32_t* ct,
+                              int64_t n, uint64_t* keys, uint32_t* start, uint32_t* count) {
+  const int64_t i = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
+  if (i >= n) return;
+  keys[at[i]] = key[i];
+  start[at[i]] = st[i];
+  count[at[i]] = ct[i];
+}
+
+// slot i's list, val[from[i]] onwards, into the pool at its start
+__global__ void scatter_lists(const uint32_t* st, const uint32_t* ct, const uint64_t* from, int64_t n,
+                              const uint32_t* val, uint32_t* pool) {
+  const int64_t i = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
+  if (i >= n) return;
+  for (uint32_t k = 0; k < ct[i]; ++k) pool[(size_t)st[i] + k] = val[from[i] + k];
+}
+
+__global__ void scatter_triangles(const int32_t* at, const float* val, int64_t n, float* tri) {
+  const int64_t i = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
+  if (i >= n) return;
+  for (int q = 0; q < 9; ++q) tri[9 * (int64_t)at[i] + q] = val[9 * i + q];
+}
+
+__global__ void scatter_bricks(const uint64_t* at, const uint8_t* val, int64_t n, uint8_t* field) {
+  const int64_t i = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
+  if (i >= n) return;
+  for (int q = 0; q < 64; ++q) field[64 * at[i] + q] = val[64 * i + q];
+}
+
+unsigned blocks_of(int64_t n, int b) { return (unsigned)((n + b - 1) / b); }
+
+void DeviceGridMirror::copy_pool(const GridArrays& a) {
+  // room to grow by half before the next reallocation (an update's lists that outgrow their
+  // place move to the pool's end)
+  pool.alloc(a.n_pool + a.n_pool / 2 + 1024);
+  if (a.n_pool) check(cudaMemcpy(pool.p, a.pool, a.n_pool * sizeof(uint32_t), cudaMemcpyHostToDevice), "upload");
+  bytes_ += a.n_pool * sizeof(uint32_t);
+  n_pool = a.n_pool;
+}
+
+void DeviceGridMirror::apply(const HostGrid& h, const GridArrays& a, const HostGrid::LastChange& c) {
+  const int B = 256;
+  // the pool first: its buffer may have to grow (the old entries kept, device to device)
+  if (a.n_pool > pool.n) {
+    DeviceBuffer<uint32_t> grown(a.n_pool + a.n_pool / 2 + 1024);
+    if (n_pool) check(cudaMemcpy(grown.p, pool.p, n_pool * sizeof(uint32_t), cudaMemcpyDeviceToDevice), "pool");
+    pool.swap(grown);
+  }
+  n_pool = a.n_pool;
+  // the touched slots, and the lists they hold now (every entry of them, at its place in the pool)
+  const size_t ns = c.n_slots;
+  std::vector<uint64_t> key(ns);
+  std::vector<uint32_t> st(ns), ct(ns);
+  size_t n_entries = 0;
+  for (size_t i = 0; i < ns; ++i) {
+    const int64_t s = c.slots[i];
+    key[i] = a.keys[s], st[i] = a.start[s], ct[i] = a.count[s];
+    n_entries += ct[i];
+  }
+  // the lists back to back; slot i's begins at from[i] there
+  std::vector<uint64_t> from(ns);
+  std::vector<uint32_t> val(n_entries);
+  for (size_t i = 0, j = 0; i < ns; ++i) {
+    from[i] = j;
+    std::copy(a.pool + st[i], a.pool + st[i] + ct[i], val.data() + j);
+    j += ct[i];
+  }
+  if (ns) {
+    DeviceBuffer<int64_t> d_at;
+    DeviceBuffer<uint64_t> d_key, d_from;
+    DeviceBuffer<uint32_t> d_st, d_ct, d_val;
+    copy(d_at, c.slots, ns);
+    copy(d_key, key.data(), ns);
+    copy(d_st, st.data(), ns);
+    copy(d_ct, ct.data(), ns);
+    SDPRT_LAUNCH(scatter_slots, blocks_of((int64_t)ns, B), B)(d_at.p, d_key.p, d_st.p, d_ct.p, (int64_t)ns, keys.p,
+                                                              start.p, count.p);
+    if (n_entries) {
+      copy(d_from, from.data(), ns);
+      copy(d_val, val.data(), n_entries);
+      SDPRT_LAUNCH(scatter_lists, blocks_of((int64_t)ns, B), B)(d_st.p, d_ct.p, d_from.p, (int64_t)ns, d_val.p, pool.p);
+    }
+  }
+  // the moved triangles' corners
+  if (c.n_tris) {
+    std::vector<float> corners(9 * c.n_tris);
+    for (size_t i = 0; i < c.n_tris; ++i)
+      std::copy(a.tri + 9 * (size_t)c.tris[i], a.tri + 9 * (size_t)c.tris[i] + 9, corners.data() + 9 * i);
+    DeviceBuffer<int32_t> d_at;
+    DeviceBuffer<float> d_val;
+    copy(d_at, c.tris, c.n_tris);
+    copy(d_val, corners.data(), corners.size());
+    SDPRT_LAUNCH(scatter_triangles, blocks_of((int64_t)c.n_tris, B), B)(d_at.p, d_val.p, (int64_t)c.n_tris, tri.p);
+  }
+  // the distance field's bricks (4 x 4 x 4 cells, 64 bytes: field_index) that hold rewritten cells
+  if (c.dist && a.dist) {
+    const GridView hv = h.view();
+    const int* dims = hv.odims;
+    std::vector<uint64_t> brick_at;
+    for (int bz = c.dist_lo[2] >> 2; bz <= c.dist_hi[2] >> 2; ++bz)
+      for (int by = c.dist_lo[1] >> 2; by <= c.dist_hi[1] >> 2; ++by)
+        for (int bx = c.dist_lo[0] >> 2; bx <= c.dist_hi[0] >> 2; ++bx)
+          brick_at.push_back(field_index(4 * bx, 4 * by, 4 * bz, dims) / 64);
+    std::vector<uint8_t> bytes(64 * brick_at.size());
+    for (size_t i = 0; i < brick_at.size(); ++i) std::copy(a.dist + 64 * brick_at[i], a.dist + 64 * brick_at[i] + 64, bytes.data() + 64 * i);
+    if (!brick_at.empty()) {
+      DeviceBuffer<uint64_t> d_at;
+      DeviceBuffer<uint8_t> d_val;
+      copy(d_at, brick_at.data(), brick_at.size());
+      copy(d_val, bytes.data(), bytes.size());
+      SDPRT_LAUNCH(scatter_bricks, blocks_of((int64_t)brick_at.size(), B), B)(d_at.p, d_val.p, (int64_t)brick_at.size(),
+                                                                              dist.p);
+    }
+  }
+  check(cudaGetLastError(), "mirror update");
+}
+
+void DeviceGridMirror::sync(const HostGrid& h) {
+  const GridArrays a = h.arrays();
+  const HostGrid::LastChange c = h.last_change();
+  bytes_ = 0;
+  if (c.generation != stats.generation) {
+    const uint64_t had = stats.generation;
+    stats.generation = 0;  // until the copies are done: a copy that fails leaves a mirror of nothing
+    // from the grid as it was just before its last update: that update's changes; else all
+    if (had != 0 && c.generation == had + 1 && !c.all && keys.n == a.n_slots &&
+        tri.n == a.n_tri_floats && dist.n == (a.dist ? a.n_dist : 0)) {
+      apply(h, a, c);
+      ++stats.incremental;
+    } else {
+      copy(keys, a.keys, a.n_slots);
+      copy(start, a.start, a.n_slots);
+      copy(count, a.count, a.n_slots);
+      copy_pool(a);
+      copy(tri, a.tri, a.n_tri_floats);
+      if (a.tri_object) copy(objects, a.tri_object, a.n_objects);
+      else objects.release();
+      if (a.dist) copy(dist, a.dist, a.n_dist);
+      else dist.release();
+      ++stats.full_copies;
+    }
+    stats.generation = c.generation;
+  }
+  copy(dirty_keys, a.dirty_keys, a.n_dirty_slots);
+  copy(dirty_start, a.dirty_start, a.n_dirty_slots);
+  copy(dirty_count, a.dirty_count, a.n_dirty_slots);
+  if (a.n_dirty_pool) copy(dirty_pool, a.dirty_pool, a.n_dirty_pool);
+  else dirty_pool.release();
+  if (a.dirty_dist) copy(dirty_dist, a.dirty_dist, a.n_dirty_dist);
+  else dirty_dist.release();
+  stats.bytes_last = bytes_;
+  stats.bytes_total += bytes_;
+
+  g = h.view();
+  g.keys = keys.p;
+  g.start = start.p;
+  g.count = count.p;
+  g.tri_index = pool.p;
+  g.tri = tri.p;
+  g.tri_object = a.tri_object ? objects.p : nullptr;
+  g.dist = a.dist ? dist.p : nullptr;
+  dirty = h.dirty_view();
+  dirty.keys = dirty_keys.p;
+  dirty.start = dirty_start.p;
+  dirty.count = dirty_count.p;
+  dirty.tri_index = a.n_dirty_pool ? dirty_pool.p : nullptr;
+  dirty.tri = tri.p;
+  dirty.tri_object = g.tri_object;
+  dirty.dist = a.dirty_dist ? dirty_dist.p : nullptr;
+}
+
+DeviceGridMirror& mirror_of(const HostGrid& h) {
+  std::shared_ptr<void>& m = h.device_mirror();
+  if (!m) m = std::make_shared<DeviceGridMirror>();
+  return *static_cast<DeviceGridMirror*>(m.get());
+}
 
 struct RetraceArgs {
   GridView g, dirty;
@@ -126,6 +292,11 @@ __global__ void gather_words(const uint32_t* bits, const uint64_t* at, int64_t n
 
 }  // namespace
 
+CudaMirrorStats cuda_mirror_stats(const HostGrid& grid) {
+  const std::shared_ptr<void>& m = grid.device_mirror();
+  return m ? static_cast<const DeviceGridMirror*>(m.get())->stats : CudaMirrorStats{};
+}
+
 TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t* moved, bool all_moved,
                         int64_t r0, int64_t r1, uint32_t* bits, std::vector<uint64_t>* changed) {
   const CudaInfo info = cuda_info();
@@ -134,7 +305,9 @@ TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t
   const int W = words_per_vertex(in.n_dirs);
   const size_t R = (size_t)in.count;
   if (r1 <= r0) return st;
-  DeviceGridMirror m(grid);
+  DeviceGridMirror& m = mirror_of(grid);
+  std::lock_guard<std::mutex> lock(m.busy);
+  m.sync(grid);
   DeviceBuffer<float> d_pos;
   DeviceBuffer<double> d_nrm, d_dirs;
   DeviceBuffer<int32_t> d_exclude;

@@ -22,4 +22,6 @@ TraceStats cuda_retrace(const HostGrid&, const Receivers&, const uint8_t*, bool,
   throw std::runtime_error("CUDA backend cannot run: " + cuda_info().reason);
 }
 
+CudaMirrorStats cuda_mirror_stats(const HostGrid&) { return CudaMirrorStats{}; }
+
 }  // namespace sdprt
