@@ -195,3 +195,29 @@ def test_closing_the_window_mid_bake_stops_the_bake(tmp_path):
     assert p.returncode == 0, p.stdout + p.stderr
     assert "OK" in p.stdout, p.stdout + p.stderr
     assert "terminate called" not in p.stderr
+
+
+def test_update_time_shows_the_steps_work_apart_from_its_wait():
+    """The panel's "last update": a step on the viewer's worker thread waits for the GIL while the
+    main thread renders (a software renderer draws inside calls that hold it), so its wall time is
+    mostly waiting (86 ms against 7.6 of work, measured on the default scene under llvmpipe);
+    the panel shows the work, and the wall beside it when that is much longer."""
+    from sdprt.dynamic import StepReport
+    from sdprt.viewer import update_time
+
+    assert update_time(StepReport(0.0, {}, 0.0855, seconds_thread=0.0076)) == \
+        "7.6 ms of work (86 ms wall, waiting for the renderer)"
+    assert update_time(StepReport(0.0, {}, 0.0062, seconds_thread=0.0060)) == "6.2 ms"
+
+
+def test_a_step_reports_its_threads_time_within_its_wall_time():
+    from sdprt import designs
+    from sdprt.dynamic import DynamicScene
+    from sdprt.scene import load_scene
+
+    x, w = designs.load(7)
+    d = DynamicScene(load_scene("default"), x, w)
+    d.bake_full(0.0)
+    for t in (0.1, 0.2, 0.3):
+        rep = d.step(t)
+        assert 0 < rep.seconds_thread <= rep.seconds + 1e-3

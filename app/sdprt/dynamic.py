@@ -94,6 +94,10 @@ class StepReport:
     seconds: float
     by_object: list = field(default_factory=list)  # the same counters for each object's receivers
     changed_words: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # flat indices into bits()
+    # the processor time of the thread that ran it (its Python and its share of the core's parallel
+    # work): `seconds` less the time it waited, for the GIL behind a renderer on the same process
+    # (llvmpipe draws inside calls that hold it: a viewer's step of ~6 ms showed ~86 ms of wall)
+    seconds_thread: float = 0.0
 
     @property
     def rays_traced(self) -> int:
@@ -345,7 +349,7 @@ class DynamicScene:
     def bake_full(self, t: float) -> StepReport:
         self.t = None  # until the bake is whole: one cut short is not stepped from
         core = self._core
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         counters = dict.fromkeys(COUNTERS, 0)
         per = [dict.fromkeys(COUNTERS, 0) for _ in self.objects]
         self.states, self.local_grids = [], []
@@ -369,7 +373,7 @@ class DynamicScene:
             for i in range(len(self.objects)):
                 self._cross_parts(i, allpos, counters, per[i])
         self.t = float(t)
-        return StepReport(self.t, counters, time.perf_counter() - t0, per)
+        return StepReport(self.t, counters, time.perf_counter() - t0, per, seconds_thread=time.thread_time() - c0)
 
     # -- incremental step --------------------------------------------------------------------
     def step(self, t: float) -> StepReport:
@@ -384,7 +388,7 @@ class DynamicScene:
 
     def _step(self, t: float) -> StepReport:
         core = self._core
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         counters = dict.fromkeys(COUNTERS, 0)
         per = [dict.fromkeys(COUNTERS, 0) for _ in self.objects]
         changed: list[np.ndarray] = []
@@ -467,7 +471,7 @@ class DynamicScene:
         cw = np.concatenate(changed) if changed else np.zeros(0, np.int64)
         counters["words_changed"] = int(len(cw))
         self.t = float(t)
-        return StepReport(self.t, counters, time.perf_counter() - t0, per, cw)
+        return StepReport(self.t, counters, time.perf_counter() - t0, per, cw, time.thread_time() - c0)
 
     def _changed_words(self, before: list) -> np.ndarray:
         """Flat indices into bits() of the words that differ from `before` (each object's S & C)."""

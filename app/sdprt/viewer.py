@@ -87,6 +87,16 @@ def run(args) -> int:
     return 0
 
 
+def update_time(rep) -> str:
+    """A step's time as the panel shows it: its thread's work, and the wall time where that is
+    much longer (the step waited for the GIL while the main thread rendered: on a software
+    renderer the draw calls hold it for most of a frame)."""
+    work, wall = 1000 * rep.seconds_thread, 1000 * rep.seconds
+    if wall > 2 * work + 5:
+        return f"{work:.1f} ms of work ({wall:.0f} ms wall, waiting for the renderer)"
+    return f"{wall:.1f} ms"
+
+
 def _open_window(size, title):
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         raise UserError(NO_DISPLAY)
@@ -508,7 +518,7 @@ class Viewer:
         rep = p.last.report if p.last is not None else None
         if rep is not None:
             c = rep.counters
-            imgui.text(f"last update: {1000 * rep.seconds:.1f} ms, {rep.rays_traced:,} rays traced")
+            imgui.text(f"last update: {update_time(rep)}, {rep.rays_traced:,} rays traced")
             imgui.text(f"  self {c['rays_traced_self']:,}  cross {c['rays_traced_cross']:,}")
             imgui.text(f"  settled by the moved triangles alone: {c.get('rays_traced_moved_only', 0):,}")
             imgui.text(f"  skipped: clean {c['rays_skipped_clean']:,}  static {c['rays_skipped_static']:,}")

@@ -46,6 +46,7 @@ class Playback:
         self.steps = 0
         self.rays_traced_steps = 0
         self.seconds_steps = 0.0
+        self.seconds_thread_steps = 0.0  # the steps' own work (StepReport.seconds_thread)
         self.words_changed_steps = 0
         self.last_words_uploaded = 0
         self.words_uploaded = 0
@@ -78,6 +79,7 @@ class Playback:
                 self.steps += 1
                 self.rays_traced_steps += rep.rays_traced
                 self.seconds_steps += rep.seconds
+                self.seconds_thread_steps += rep.seconds_thread
                 self.words_changed_steps += len(snap.changed)
             self.last_report = rep
         return snap
@@ -126,7 +128,7 @@ class Playback:
         full = self.full_bake_rays * self.steps
         share = f" = {100 * self.rays_traced_steps / full:.2f}%" if full else ""
         return (f"visibility: {self.steps} incremental steps traced {self.rays_traced_steps:,} rays "
-                f"in {self.seconds_steps:.2f} s; a full bake per frame would trace about {full:,} "
+                f"in {self.seconds_steps:.2f} s ({self.seconds_thread_steps:.2f} s of work); a full bake per frame would trace about {full:,} "
                 f"({self.full_bake_rays:,} per bake, {1000 * self.full_bake_seconds:.0f} ms){share}; "
                 f"{self.words_changed_steps:,} words changed")
 
