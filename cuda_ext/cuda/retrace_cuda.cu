@@ -222,6 +222,8 @@ void DeviceGridMirror::sync(const HostGrid& h) {
 }
 
 DeviceGridMirror& mirror_of(const HostGrid& h) {
+  static std::mutex making;  // two threads' first retraces of one grid make one mirror
+  std::lock_guard<std::mutex> lock(making);
   std::shared_ptr<void>& m = h.device_mirror();
   if (!m) m = std::make_shared<DeviceGridMirror>();
   return *static_cast<DeviceGridMirror*>(m.get());
