@@ -269,6 +269,17 @@ def test_cuda_grid_mirror_copies_only_what_an_update_changed(seed):
     step(rng.uniform(-0.05, 0.05, 3))  # two updates since the mirror's generation: copied whole
     s = _core.cuda_mirror_stats(g)
     assert s["full_copies"] == 2 and s["incremental"] == 4
+    # a walk along the floor and past it, into cells no list held: fresh lists at the pool's end,
+    # until the device's pool outgrows its buffer (its old entries moved on the device; 22 steps)
+    grown = s["pool_grown"]
+    for _ in range(40):
+        step(np.array([0.5, 0.0, 0.0]))
+        if _core.cuda_mirror_stats(g)["pool_grown"] > grown:
+            break
+    s = _core.cuda_mirror_stats(g)
+    assert s["pool_grown"] > grown and s["full_copies"] == 2
+    step(v[n_floor:].mean(0) - cur[n_floor:].mean(0))  # back over the floor: its old lists read
+    assert _core.cuda_mirror_stats(g)["full_copies"] == 2
     step(np.array([40.0, 0.0, 0.0]))  # far away: new cells past the table's room, re-laid
     s = _core.cuda_mirror_stats(g)
-    assert s["generation"] == 8 and s["full_copies"] + s["incremental"] == 7
+    assert s["generation"] == s["full_copies"] + s["incremental"] + 1  # + the update it missed

@@ -415,6 +415,7 @@ NB_MODULE(_core, m) {
           d["generation"] = s.generation;
           d["full_copies"] = s.full_copies;
           d["incremental"] = s.incremental;
+          d["pool_grown"] = s.pool_grown;
           d["bytes_last"] = s.bytes_last;
           d["bytes_total"] = s.bytes_total;
           return d;

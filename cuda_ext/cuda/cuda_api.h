@@ -74,6 +74,7 @@ struct CudaMirrorStats {
   uint64_t generation = 0;     // the host grid's generation it mirrors (0: none yet)
   uint64_t full_copies = 0;    // times the grid's arrays were copied whole
   uint64_t incremental = 0;    // times it was brought up to date from one update's changes
+  uint64_t pool_grown = 0;     // times its pool's buffer grew (the old entries moved on the device)
   uint64_t bytes_last = 0;     // bytes of the grid copied to the device by the last retrace
   uint64_t bytes_total = 0;    // (the receivers' inputs and the bits are not counted)
 };

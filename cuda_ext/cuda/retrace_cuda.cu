@@ -97,6 +97,7 @@ void DeviceGridMirror::apply(const HostGrid& h, const GridArrays& a, const HostG
     DeviceBuffer<uint32_t> grown(a.n_pool + a.n_pool / 2 + 1024);
     if (n_pool) check(cudaMemcpy(grown.p, pool.p, n_pool * sizeof(uint32_t), cudaMemcpyDeviceToDevice), "pool");
     pool.swap(grown);
+    ++stats.pool_grown;
   }
   n_pool = a.n_pool;
   // the touched slots, and the lists they hold now (every entry of them, at its place in the pool)
