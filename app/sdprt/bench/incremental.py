@@ -142,6 +142,14 @@ def _median_seconds(fn) -> tuple[float, object]:
     return float(np.median(times)), out
 
 
+def _mirror_bytes(dyn) -> int:
+    """The bytes of grid the device's mirrors of a dynamic scene's grids have copied so far."""
+    from .. import _core
+
+    grids = [g for g in list(dyn.local_grids) + list(dyn.world_grids) if g is not None]
+    return int(sum(_core.cuda_mirror_stats(g)["bytes_total"] for g in grids))
+
+
 def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend: str = "cpu",
         motion: str = "bulge") -> list[dict]:
     x, w = designs.load(t)
@@ -160,7 +168,10 @@ def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend:
         inc.bake_full(0.0)
         # the median of REPEATS steps of the same motion, back and forth (0 -> 1 -> 0 ... -> 1), and
         # of REPEATS full bakes: one step of ~50 ms wanders by 30% on a busy machine
-        steps = [inc.step(float((i + 1) % 2)) for i in range(2 * (REPEATS // 2) + 1)]
+        n_steps = 2 * (REPEATS // 2) + 1
+        steps = [inc.step(float((i + 1) % 2)) for i in range(n_steps - 1)]
+        copied = _mirror_bytes(inc) if backend == "cuda" else 0
+        steps.append(inc.step(float(n_steps % 2)))
         step = steps[0]
         step_s = float(np.median([s.seconds for s in steps]))
         full = DynamicScene(scene, x, w, backend=backend)
@@ -192,11 +203,16 @@ def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend:
                "cost_ratio_ms": step_s / full_s, "cost_ratio_rays": step.rays_traced / max(1, rf.rays_traced),
                "moved_receiver_rays": floor, "floor_ratio_rays": floor / max(1, rf.rays_traced),
                "bits_equal": bool(np.array_equal(inc.bits(), full.bits()))}
+        if backend == "cuda":
+            # what the last step copied of its grids to the device (the mirrors are kept between
+            # steps and brought up to date from what an update changed)
+            row["mirror_bytes_step"] = _mirror_bytes(inc) - copied
         rows.append(row)
         log(f"  {mesh.name} ({backend}, {motion}) moved {row['moved_fraction']:.1%}: step {row['step_ms']:.0f} ms / {row['step_rays']} rays, "
             f"full {row['full_ms']:.0f} ms / {row['full_rays']} rays ({row['cost_ratio_ms']:.1%} of the time), "
             f"sweep of the whole state {row['sweep_ms']:.0f} ms ({row['cost_ratio_sweep_ms']:.1%}), "
-            f"bits equal: {row['bits_equal']}")
+            f"bits equal: {row['bits_equal']}"
+            + (f", grid bytes to the device {row['mirror_bytes_step']:,}" if backend == "cuda" else ""))
     return rows
 
 
