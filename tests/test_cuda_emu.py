@@ -60,3 +60,11 @@ def test_emulated_device_is_never_chosen_by_auto(monkeypatch):
     monkeypatch.setattr(backend_info, "status", lambda n: {"compiled": True, "available": True, "reason": "",
                                                            "device": "x", "emulated": True} if n == "cuda" else real(n))
     assert backend_info.best_available() == "sweep"
+    # and a dynamic scene's 'auto' by the same rule
+    from test_dynamic import make_scene
+
+    from sdprt import designs
+    from sdprt.dynamic import DynamicScene
+
+    x, w = designs.load(3)
+    assert DynamicScene(make_scene(0), x, w, backend="auto").backend == "cpu"

@@ -56,10 +56,14 @@ def backends() -> dict[str, dict]:
     return {name: status(name) for name in NAMES}
 
 
+def worth_choosing(st: dict) -> bool:
+    """Whether `auto` may pick a backend of this status: it can run, and not on an emulated device
+    (a test build, cuda_ext/emu, whose kernels run on the host)."""
+    return bool(st["available"]) and not st.get("emulated")
+
+
 def best_available() -> str:
     for name in ("cuda", "sweep", "cpu"):
-        st = status(name)
-        # an emulated device (a test build, cuda_ext/emu) runs the kernels on the host: never chosen
-        if st["available"] and not st.get("emulated"):
+        if worth_choosing(status(name)):
             return name
     raise RuntimeError("no visibility backend can run here: " + status("cpu")["reason"])

@@ -120,11 +120,11 @@ class DynamicScene:
         if backend not in ("cpu", "cuda", "auto"):
             raise ValueError(f"dynamic scenes run on the 'cpu' or 'cuda' backend (asked for {backend!r})")
         if backend != "cpu":
-            from .backend_info import status
+            from .backend_info import status, worth_choosing
 
             info = status("cuda")
             if backend == "auto":
-                backend = "cuda" if info["available"] and not info.get("emulated") else "cpu"
+                backend = "cuda" if worth_choosing(info) else "cpu"
             elif not info["available"]:
                 raise RuntimeError(f"backend 'cuda' cannot run here: {info['reason']}")
         # Both backends share the host's hash grid and its in-place update; `cuda` traces and

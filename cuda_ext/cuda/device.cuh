@@ -46,11 +46,6 @@ struct DeviceBuffer {
     alloc(count);
     if (count) check(cudaMemcpy(p, h, count * sizeof(T), cudaMemcpyHostToDevice), "upload");
   }
-  // count elements from the host into [at, at + count), without reallocating
-  void write(size_t at, const T* h, size_t count) {
-    if (at + count > n) throw std::logic_error("DeviceBuffer::write past the end");
-    if (count) check(cudaMemcpy(p + at, h, count * sizeof(T), cudaMemcpyHostToDevice), "upload");
-  }
   void swap(DeviceBuffer& o) {
     std::swap(p, o.p);
     std::swap(n, o.n);
