@@ -283,3 +283,80 @@ def test_cuda_grid_mirror_copies_only_what_an_update_changed(seed):
     step(np.array([40.0, 0.0, 0.0]))  # far away: new cells past the table's room, re-laid
     s = _core.cuda_mirror_stats(g)
     assert s["generation"] == s["full_copies"] + s["incremental"] + 1  # + the update it missed
+
+
+@gpu
+@pytest.mark.gpu
+def test_cuda_receivers_stay_on_the_device_between_retraces():
+    """A call site's inputs and bits stay on the device (cuda_mirror_stats counts what each call
+    sends): a call sends only the rows and words that differ from what the device holds, nothing
+    when nothing changed, not the words the last retrace itself wrote, and exactly the words the
+    host changed behind its back; the bits equal the host-run rule's throughout. Call sites past
+    the eight it keeps push out the least recently used."""
+    from sdprt import _core, designs
+    from sdprt.mesh import area_weighted_normals
+    from sdprt.visibility import offset_scale
+
+    x, _ = designs.load(9)
+    W = (len(x) + 31) // 32
+    floor = trimesh.creation.box((4, 0.1, 4)).subdivide().subdivide().subdivide()
+    ball = trimesh.creation.icosphere(1, radius=0.3)
+    ball.apply_translation([0, 0.5, 0])
+    n_floor, n_ball = len(floor.vertices), len(ball.vertices)
+    v = np.concatenate([floor.vertices, ball.vertices]).astype(np.float32)
+    f = np.concatenate([floor.faces, ball.faces + n_floor]).astype(np.int32)
+    obj = np.concatenate([np.zeros(len(floor.faces)), np.ones(len(ball.faces))]).astype(np.int32)
+    ex = np.concatenate([np.zeros(n_floor), np.ones(n_ball)]).astype(np.int32)
+    nrm = np.ascontiguousarray(np.concatenate([area_weighted_normals(floor.vertices, floor.faces),
+                                               area_weighted_normals(ball.vertices, ball.faces)]))
+    R = len(v)
+    assert n_ball < R // 4  # so that the ball's rows go as rows, not as the whole array
+    scale = offset_scale(v)
+    g = _core.Grid(v, f, obj, 0.0, 1)
+    dev = np.zeros((R, W), np.uint32)
+    ref = dev.copy()
+
+    def call(pos, moved, bits=None, refbits=None):
+        bits = dev if bits is None else bits
+        refbits = ref if refbits is None else refbits
+        s_dev, ch_dev = _core.cuda_retrace(g, pos, nrm, x, bits, moved, 0, R, np.inf, scale, ex)
+        s_rule, ch_rule = _core.retrace_rule(g, pos, nrm, x, refbits, moved, 0, R, np.inf, scale, ex)
+        assert np.array_equal(bits, refbits) and list(ch_dev) == list(ch_rule) and s_dev == s_rule
+        return _core.cuda_mirror_stats(g)
+
+    pos = np.ascontiguousarray(v)
+    s = call(pos, None)
+    whole_inputs = 12 * R + 24 * R + 24 * len(x) + 4 * R
+    assert s["receiver_sets"] == 1 and s["inputs_bytes_last"] == whole_inputs and s["bits_bytes_last"] == 4 * R * W
+    assert dev.any()
+    s = call(pos, None)  # the same call again: nothing to send
+    assert s["inputs_bytes_last"] == 0 and s["bits_bytes_last"] == 0
+    moved = np.zeros(R, np.uint8)
+    moved[n_floor:] = 1
+    for k in range(3):  # the ball moves: its rows of positions; the bits the device wrote stay there
+        pos = np.ascontiguousarray(pos.copy())
+        pos[n_floor:] += np.float32(0.05)
+        g.update(pos, 1)
+        s = call(pos, moved)
+        rows = n_ball * (8 + 12)
+        assert s["inputs_bytes_last"] == rows + (R if k == 0 else 0), (k, s)  # moved: sent once
+        assert s["bits_bytes_last"] == 0
+    # the host changes words behind the device's back: exactly those go, with their indices
+    at = [(3, 0), (n_floor + 2, W - 1), (R - 1, 0)]
+    for r, w in at:
+        dev[r, w] ^= 0x5
+        ref[r, w] ^= 0x5
+    s = call(pos, moved)
+    assert s["bits_bytes_last"] == len(at) * (8 + 4) and s["inputs_bytes_last"] == 0
+    # another call site (another bits array): a set of its own, sent whole
+    other, other_ref = np.zeros_like(dev), np.zeros_like(dev)
+    s = call(pos, None, other, other_ref)
+    assert s["receiver_sets"] == 2 and s["bits_bytes_last"] == 4 * R * W
+    s = call(pos, moved)  # the first site is still held
+    assert s["bits_bytes_last"] == 0 and s["inputs_bytes_last"] == 0
+    sites = [(np.zeros_like(dev), np.zeros_like(dev)) for _ in range(8)]
+    for b, rb in sites:
+        s = call(pos, None, b, rb)
+    assert s["receiver_sets"] == 8
+    s = call(pos, moved)  # pushed out by the eight since: sent whole again, the same bits
+    assert s["bits_bytes_last"] == 4 * R * W and s["inputs_bytes_last"] == whole_inputs + R

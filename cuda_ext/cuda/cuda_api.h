@@ -58,10 +58,11 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
 
 // The incremental trace of a dynamic scene on the device. The hash grid is the host's (built and
 // updated in place by HostGrid, the one home of the grid's update); its arrays, the dirty set with
-// its distance field included, are mirrored on the device for the call. Receivers flagged in
-// `moved` (all of them when `all_moved`) trace every ray; the others only the rays that reach a
-// dirty cell, by the rule of include/sdprt/retrace.h (which retrace_rule_host runs on the host, for
-// the tests). The bits are updated in place: only the words that changed come back from the
+// its distance field included, are mirrored on the device and kept there between calls, and so
+// are the receivers' inputs and bits: a call sends only what changed since the one before.
+// Receivers flagged in `moved` (all of them when `all_moved`) trace every ray; the others only the
+// rays that reach a dirty cell, by the rule of include/sdprt/retrace.h (which retrace_rule_host
+// runs on the host, for the tests). The bits are updated in place: only the words that changed come back from the
 // device, and their flat indices are appended to `changed` in increasing order. Bits equal
 // retrace_host's.
 TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t* moved, bool all_moved,
@@ -76,8 +77,17 @@ struct CudaMirrorStats {
   uint64_t incremental = 0;    // times it was brought up to date from one update's changes
   uint64_t pool_grown = 0;     // times its pool's buffer grew (the old entries moved on the device)
   uint64_t bytes_last = 0;     // bytes of the grid copied to the device by the last retrace
-  uint64_t bytes_total = 0;    // (the receivers' inputs and the bits are not counted)
+  uint64_t bytes_total = 0;    // (the receivers' inputs and the bits are counted below)
+  // The receivers' side, kept between calls per call site (its bits array and shape, the
+  // kReceiverSets most recent): what the device holds of each input and of the bits, so that a
+  // call sends only the rows and words that differ from it (never the words a retrace wrote).
+  uint64_t receiver_sets = 0;       // call sites held now
+  uint64_t inputs_bytes_last = 0;   // positions, normals, directions, exclude, mask, order, moved
+  uint64_t bits_bytes_last = 0;     // the bits (the words that differ, with their indices)
+  uint64_t inputs_bytes_total = 0;
+  uint64_t bits_bytes_total = 0;
 };
+constexpr int kReceiverSets = 8;
 CudaMirrorStats cuda_mirror_stats(const HostGrid& grid);
 
 }  // namespace sdprt

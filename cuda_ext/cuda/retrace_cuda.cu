@@ -5,6 +5,7 @@
 #include <cuda_runtime.h>
 
 #include <algorithm>
+#include <cstring>
 #include <memory>
 #include <mutex>
 #include <numeric>
@@ -21,6 +22,85 @@ namespace sdprt {
 
 namespace {
 
+// rows at[i] of `row` elements each, from val, into out
+template <class T>
+__global__ void scatter_rows(const int64_t* at, const T* val, int64_t n, int row, T* out) {
+  const int64_t i = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
+  if (i >= n) return;
+  for (int q = 0; q < row; ++q) out[at[i] * row + q] = val[i * row + q];
+}
+
+// One array of a call site's receivers as the device holds it, with the host's copy of what it
+// holds: a call sends the rows that differ from that copy (with their indices), or the whole array
+// where a quarter of the rows or more do, or where its size changed. The copy is exact (bytes, so
+// -0 and NaN count as they are): what the device computes from it is what it would compute from
+// the caller's array sent whole.
+template <class T, int ROW>
+struct Held {
+  DeviceBuffer<T> dev;
+  std::vector<T> host;  // what dev holds, while `held`
+  bool held = false;
+
+  // dev := src[0, n), n a multiple of ROW (src null: nothing held); returns the bytes sent. stage:
+  // the set's staging buffer for the rows' indices and values.
+  uint64_t sync(const T* src, size_t n, DeviceBuffer<unsigned char>& stage) {
+    if (!src || n == 0) {
+      held = false;
+      host.clear();
+      return 0;
+    }
+    if (held && host.size() == n && std::memcmp(src, host.data(), n * sizeof(T)) == 0) return 0;
+    const size_t rows = n / ROW;
+    std::vector<int64_t> at;
+    if (held && host.size() == n) {
+      for (size_t i = 0; i < rows && at.size() < rows / 4; ++i)
+        if (std::memcmp(src + i * ROW, host.data() + i * ROW, ROW * sizeof(T)) != 0) at.push_back((int64_t)i);
+    }
+    held = false;  // until the device has it: a copy that fails leaves nothing held
+    if (at.empty() || at.size() >= rows / 4) {
+      dev.upload(src, n);
+      host.assign(src, src + n);
+      held = true;
+      return n * sizeof(T);
+    }
+    const size_t m = at.size(), idx_bytes = m * sizeof(int64_t), val_bytes = m * ROW * sizeof(T);
+    std::vector<T> val(m * ROW);
+    for (size_t j = 0; j < m; ++j) {
+      std::memcpy(val.data() + j * ROW, src + at[j] * ROW, ROW * sizeof(T));
+      std::memcpy(host.data() + at[j] * ROW, src + at[j] * ROW, ROW * sizeof(T));
+    }
+    if (stage.n < idx_bytes + val_bytes) stage.alloc(2 * (idx_bytes + val_bytes));
+    int64_t* d_at = reinterpret_cast<int64_t*>(stage.p);
+    T* d_val = reinterpret_cast<T*>(stage.p + idx_bytes);  // idx_bytes is a multiple of 8
+    check(cudaMemcpy(d_at, at.data(), idx_bytes, cudaMemcpyHostToDevice), "upload rows");
+    check(cudaMemcpy(d_val, val.data(), val_bytes, cudaMemcpyHostToDevice), "upload rows");
+    SDPRT_LAUNCH(scatter_rows<T>, (unsigned)((m + 255) / 256), 256)(d_at, d_val, (int64_t)m, ROW, dev.p);
+    check(cudaGetLastError(), "scatter rows");
+    held = true;
+    return idx_bytes + val_bytes;
+  }
+  const T* ptr() const { return held ? dev.p : nullptr; }
+};
+
+// What the device holds for one call site: its receivers' inputs and bits, and the buffers every
+// retrace of it needs (kept, so that a step allocates nothing on the device).
+struct ReceiverSet {
+  const void* bits_at = nullptr;  // the call site: the host's bits array, and its shape
+  size_t count = 0;
+  int n_dirs = 0;
+  uint64_t used = 0;  // when last used (the mirror's clock)
+  Held<float, 3> pos;
+  Held<double, 3> nrm, dirs;
+  Held<int32_t, 1> exclude;
+  Held<uint32_t, 1> mask, bits;
+  Held<int64_t, 1> order;
+  Held<uint8_t, 1> moved;
+  DeviceBuffer<uint64_t> changed;
+  DeviceBuffer<uint32_t> words;
+  DeviceBuffer<unsigned long long> counters;
+  DeviceBuffer<unsigned char> stage;
+};
+
 // The host grid's arrays on the device, and the two views of them, kept between retraces (in the
 // grid's device_mirror) and brought up to date from the host's record of what its last update
 // changed: the table slots it touched (their keys, starts and counts, and their lists in the pool),
@@ -36,8 +116,11 @@ struct DeviceGridMirror {
   CudaMirrorStats stats;
   GridView g{}, dirty{};
   std::mutex busy;  // one retrace at a time over one mirror (the caller has released the GIL)
+  std::vector<std::unique_ptr<ReceiverSet>> sets;  // the kReceiverSets most recently used
+  uint64_t clock = 0;
 
   void sync(const HostGrid& h);
+  ReceiverSet& set_for(const void* bits, size_t count, int n_dirs);
 
  private:
   uint64_t bytes_ = 0;
@@ -230,6 +313,26 @@ DeviceGridMirror& mirror_of(const HostGrid& h) {
   return *static_cast<DeviceGridMirror*>(m.get());
 }
 
+ReceiverSet& DeviceGridMirror::set_for(const void* bits_at, size_t count, int n_dirs) {
+  ++clock;
+  for (auto& s : sets)
+    if (s->bits_at == bits_at && s->count == count && s->n_dirs == n_dirs) {
+      s->used = clock;
+      return *s;
+    }
+  if ((int)sets.size() >= kReceiverSets) {  // the least recently used makes room
+    auto lru = std::min_element(sets.begin(), sets.end(), [](const auto& a, const auto& b) { return a->used < b->used; });
+    sets.erase(lru);
+  }
+  sets.push_back(std::make_unique<ReceiverSet>());
+  ReceiverSet& s = *sets.back();
+  s.bits_at = bits_at;
+  s.count = count;
+  s.n_dirs = n_dirs;
+  s.used = clock;
+  return s;
+}
+
 struct RetraceArgs {
   GridView g, dirty;
   DirtySphere sphere;
@@ -311,42 +414,48 @@ TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t
   DeviceGridMirror& m = mirror_of(grid);
   std::lock_guard<std::mutex> lock(m.busy);
   m.sync(grid);
-  DeviceBuffer<float> d_pos;
-  DeviceBuffer<double> d_nrm, d_dirs;
-  DeviceBuffer<int32_t> d_exclude;
-  DeviceBuffer<uint32_t> d_mask, d_bits;
-  DeviceBuffer<int64_t> d_order;
-  DeviceBuffer<uint8_t> d_moved;
-  d_pos.upload(in.pos, 3 * R);
-  d_nrm.upload(in.nrm, 3 * R);
-  d_dirs.upload(in.dirs, 3 * (size_t)in.n_dirs);
-  if (in.exclude) d_exclude.upload(in.exclude, R);
-  if (in.mask) d_mask.upload(in.mask, R * W);
-  if (in.order) d_order.upload(in.order, R);
-  if (moved && !all_moved) d_moved.upload(moved, R);
-  d_bits.upload(bits, R * W);  // the old words: what a skipped ray keeps, and what "changed" means
-  DeviceBuffer<uint64_t> d_changed((size_t)(r1 - r0) * W);
-  DeviceBuffer<unsigned long long> d_cnt(kChanged + 1);
-  check(cudaMemset(d_cnt.p, 0, (kChanged + 1) * sizeof(unsigned long long)), "memset");
+  // the receivers' side: only what differs from what the device holds for this call site
+  ReceiverSet& rs = m.set_for(bits, R, in.n_dirs);
+  uint64_t sent = 0;
+  sent += rs.pos.sync(in.pos, 3 * R, rs.stage);
+  sent += rs.nrm.sync(in.nrm, 3 * R, rs.stage);
+  sent += rs.dirs.sync(in.dirs, 3 * (size_t)in.n_dirs, rs.stage);
+  sent += rs.exclude.sync(in.exclude, R, rs.stage);
+  sent += rs.mask.sync(in.mask, R * W, rs.stage);
+  sent += rs.order.sync(in.order, R, rs.stage);
+  sent += rs.moved.sync(moved && !all_moved ? moved : nullptr, R, rs.stage);
+  // the old words: what a skipped ray keeps, and what "changed" means
+  const uint64_t sent_bits = rs.bits.sync(bits, R * W, rs.stage);
+  m.stats.receiver_sets = m.sets.size();
+  m.stats.inputs_bytes_last = sent;
+  m.stats.bits_bytes_last = sent_bits;
+  m.stats.inputs_bytes_total += sent;
+  m.stats.bits_bytes_total += sent_bits;
+  if (rs.changed.n < (size_t)(r1 - r0) * W) rs.changed.alloc((size_t)(r1 - r0) * W);
+  if (rs.counters.n < kChanged + 1) rs.counters.alloc(kChanged + 1);
+  check(cudaMemset(rs.counters.p, 0, (kChanged + 1) * sizeof(unsigned long long)), "memset");
+  // the kernel writes the device's words in place: until the changed ones are back on the host,
+  // the set's copy of them is not what the device holds
+  rs.bits.held = false;
 
   RetraceArgs a;
   a.g = m.g;
   a.dirty = m.dirty;
   a.sphere = dirty_sphere(grid);
-  a.pos = d_pos.p;
-  a.nrm = d_nrm.p;
-  a.dirs = d_dirs.p;
+  a.pos = rs.pos.ptr();
+  a.nrm = rs.nrm.ptr();
+  a.dirs = rs.dirs.ptr();
   a.n_dirs = in.n_dirs;
   a.tmax = in.tmax;
   a.scale = in.scale;
-  a.exclude = in.exclude ? d_exclude.p : nullptr;
-  a.mask = in.mask ? d_mask.p : nullptr;
-  a.order = in.order ? d_order.p : nullptr;
-  a.moved = (moved && !all_moved) ? d_moved.p : nullptr;
+  a.exclude = rs.exclude.ptr();
+  a.mask = rs.mask.ptr();
+  a.order = rs.order.ptr();
+  a.moved = rs.moved.ptr();
   a.all_moved = all_moved;
-  a.bits = d_bits.p;
-  a.changed = d_changed.p;
-  a.counters = d_cnt.p;
+  a.bits = rs.bits.dev.p;
+  a.changed = rs.changed.p;
+  a.counters = rs.counters.p;
   // bounded launches, about 2^22 rays each, as in cuda_bake
   const int B = 256;
   const int64_t per_launch = std::max<int64_t>(1, (int64_t)(1 << 22) / (32 * W));
@@ -359,7 +468,7 @@ TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t
     check(cudaDeviceSynchronize(), "retrace");
   }
   unsigned long long cnt[kChanged + 1];
-  check(cudaMemcpy(cnt, d_cnt.p, sizeof(cnt), cudaMemcpyDeviceToHost), "counters");
+  check(cudaMemcpy(cnt, rs.counters.p, sizeof(cnt), cudaMemcpyDeviceToHost), "counters");
   st.rays_traced = cnt[kRayTraced];
   st.rays_skipped_hemisphere = cnt[kRayHemisphere];
   st.rays_skipped_mask = cnt[kRayMask];
@@ -368,19 +477,20 @@ TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t
   st.words_changed = cnt[kChanged];
   // only the changed words come back
   const int64_t nc = (int64_t)cnt[kChanged];
+  std::vector<uint64_t> at(nc);
   if (nc > 0) {
-    std::vector<uint64_t> at(nc);
     std::vector<uint32_t> val(nc);
-    DeviceBuffer<uint32_t> d_val(nc);
-    SDPRT_LAUNCH(gather_words, (unsigned)((nc + B - 1) / B), B)(d_bits.p, d_changed.p, nc, d_val.p);
+    if (rs.words.n < (size_t)nc) rs.words.alloc((size_t)nc + (size_t)nc / 2);
+    SDPRT_LAUNCH(gather_words, (unsigned)((nc + B - 1) / B), B)(rs.bits.dev.p, rs.changed.p, nc, rs.words.p);
     check(cudaGetLastError(), "gather launch");
-    check(cudaMemcpy(at.data(), d_changed.p, nc * sizeof(uint64_t), cudaMemcpyDeviceToHost), "changed");
-    check(cudaMemcpy(val.data(), d_val.p, nc * sizeof(uint32_t), cudaMemcpyDeviceToHost), "words");
-    for (int64_t j = 0; j < nc; ++j) bits[at[j]] = val[j];
-    if (changed) {
-      std::sort(at.begin(), at.end());
-      changed->insert(changed->end(), at.begin(), at.end());
-    }
+    check(cudaMemcpy(at.data(), rs.changed.p, nc * sizeof(uint64_t), cudaMemcpyDeviceToHost), "changed");
+    check(cudaMemcpy(val.data(), rs.words.p, nc * sizeof(uint32_t), cudaMemcpyDeviceToHost), "words");
+    for (int64_t j = 0; j < nc; ++j) bits[at[j]] = rs.bits.host[at[j]] = val[j];
+  }
+  rs.bits.held = true;  // the caller's bits, the device's and the set's copy agree again
+  if (changed && nc > 0) {
+    std::sort(at.begin(), at.end());
+    changed->insert(changed->end(), at.begin(), at.end());
   }
   return st;
 }

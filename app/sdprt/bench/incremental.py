@@ -142,12 +142,14 @@ def _median_seconds(fn) -> tuple[float, object]:
     return float(np.median(times)), out
 
 
-def _mirror_bytes(dyn) -> int:
-    """The bytes of grid the device's mirrors of a dynamic scene's grids have copied so far."""
+def _mirror_bytes(dyn) -> np.ndarray:
+    """The bytes the device's mirrors of a dynamic scene's grids have been sent so far: of the
+    grids, of the receivers' inputs, of the bits."""
     from .. import _core
 
     grids = [g for g in list(dyn.local_grids) + list(dyn.world_grids) if g is not None]
-    return int(sum(_core.cuda_mirror_stats(g)["bytes_total"] for g in grids))
+    keys = ("bytes_total", "inputs_bytes_total", "bits_bytes_total")
+    return np.array([sum(int(_core.cuda_mirror_stats(g)[k]) for g in grids) for k in keys], np.int64)
 
 
 def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend: str = "cpu",
@@ -170,7 +172,7 @@ def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend:
         # of REPEATS full bakes: one step of ~50 ms wanders by 30% on a busy machine
         n_steps = 2 * (REPEATS // 2) + 1
         steps = [inc.step(float((i + 1) % 2)) for i in range(n_steps - 1)]
-        copied = _mirror_bytes(inc) if backend == "cuda" else 0
+        copied = _mirror_bytes(inc) if backend == "cuda" else None
         steps.append(inc.step(float(n_steps % 2)))
         step = steps[0]
         step_s = float(np.median([s.seconds for s in steps]))
@@ -204,15 +206,17 @@ def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend:
                "moved_receiver_rays": floor, "floor_ratio_rays": floor / max(1, rf.rays_traced),
                "bits_equal": bool(np.array_equal(inc.bits(), full.bits()))}
         if backend == "cuda":
-            # what the last step copied of its grids to the device (the mirrors are kept between
-            # steps and brought up to date from what an update changed)
-            row["mirror_bytes_step"] = _mirror_bytes(inc) - copied
+            # what the last step sent to the device (the mirrors are kept between steps and
+            # brought up to date from what changed): of the grids, the receivers' inputs, the bits
+            sent = _mirror_bytes(inc) - copied
+            row["mirror_bytes_step"], row["inputs_bytes_step"], row["bits_bytes_step"] = (int(b) for b in sent)
         rows.append(row)
         log(f"  {mesh.name} ({backend}, {motion}) moved {row['moved_fraction']:.1%}: step {row['step_ms']:.0f} ms / {row['step_rays']} rays, "
             f"full {row['full_ms']:.0f} ms / {row['full_rays']} rays ({row['cost_ratio_ms']:.1%} of the time), "
             f"sweep of the whole state {row['sweep_ms']:.0f} ms ({row['cost_ratio_sweep_ms']:.1%}), "
             f"bits equal: {row['bits_equal']}"
-            + (f", grid bytes to the device {row['mirror_bytes_step']:,}" if backend == "cuda" else ""))
+            + (f", bytes to the device: grid {row['mirror_bytes_step']:,}, inputs {row['inputs_bytes_step']:,}, "
+               f"bits {row['bits_bytes_step']:,}" if backend == "cuda" else ""))
     return rows
 
 
