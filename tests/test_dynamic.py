@@ -461,6 +461,51 @@ def test_grid_updates_of_the_same_triangles_bin_as_the_first_time():
         assert np.array_equal(bits, fresh), f"step {step} ({name})"
 
 
+def test_a_grid_update_that_fails_part_way_refuses_every_later_use():
+    # An update can still fail after it has begun to change the grid (an allocation: a vector's
+    # reallocation, the table's rebuild), which would leave lists that no longer match the
+    # triangles' corners, and traces that give wrong bits without a word. The grid refuses every
+    # use after that; a dynamic scene whose step failed so bakes afresh at its next step.
+    from sdprt import _core
+    from sdprt import visibility as V
+
+    from conftest import ball_over_slab
+
+    a, f, n, ball = ball_over_slab(2.0, 1.3)
+    b = a.copy()
+    b[ball] += np.float32([0.21, 0.13, -0.17])
+    x, _ = designs.load(5)
+    bits = np.zeros((len(a), V.words_per_vertex(len(x))), np.uint32)
+    g = _core.Grid(a, f, None, 0.0, 1)
+    assert not g.broken
+    g._fail_next_update()
+    with pytest.raises(MemoryError):
+        g.update(b, 1)
+    assert g.broken
+    for use in (lambda: g.update(a, 1),
+                lambda: _core.trace(g, b, n, x, bits, 0, len(b), np.inf, V.offset_scale(a), None, None, "grid", 1, None),
+                lambda: _core.trace(g, b, n, x, bits, 0, len(b), np.inf, V.offset_scale(a), None, None, "beam", 1, None),
+                lambda: _core.retrace(g, b, n, x, bits, np.ones(len(b), np.uint8), 0, len(b), np.inf,
+                                      V.offset_scale(a), None, None, 1, None, None),
+                lambda: _core.retrace_rule(g, b, n, x, bits, None, 0, len(b), np.inf, V.offset_scale(a))):
+        with pytest.raises(RuntimeError, match="an update failed part way.*build a new grid"):
+            use()
+    # a scene's step that failed so: the next one bakes afresh, and equals a full bake
+    xs, ws = designs.load(7)
+    scene = make_scene(3)
+    inc = DynamicScene(scene, xs, ws)
+    inc.bake_full(0)
+    inc.step(1)
+    inc.world_grids[1]._fail_next_update()
+    with pytest.raises(MemoryError):
+        inc.step(2)
+    rep = inc.step(3)
+    assert rep.counters["full_rebakes"] == 0 and inc.t == 3
+    full = DynamicScene(scene, xs, ws)
+    full.bake_full(3)
+    assert np.array_equal(inc.bits(), full.bits())
+
+
 def test_max_distance_limits_what_a_move_touches():
     x, w = designs.load(9)
     ground = trimesh.creation.box((4, 0.05, 4)).subdivide().subdivide().subdivide()

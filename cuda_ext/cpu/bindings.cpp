@@ -178,6 +178,9 @@ NB_MODULE(_core, m) {
              return g.update(vertices.data(), (int64_t)vertices.shape(0), threads);
            },
            "vertices"_a, "threads"_a = 0, "Re-bin the triangles whose vertices moved; returns their number.")
+      .def("_fail_next_update", &HostGrid::fail_next_update,
+           "tests: the next update fails part way (as an allocation there would); the grid then refuses every use")
+      .def_prop_ro("broken", &HostGrid::broken)
       .def("clear_dirty", &HostGrid::clear_dirty)
       .def_prop_ro("cell_size", &HostGrid::cell_size)
       .def_prop_ro("occupied_cells", &HostGrid::occupied_cells)

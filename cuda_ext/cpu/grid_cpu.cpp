@@ -392,7 +392,14 @@ void chessboard_transform(uint8_t* field, const int* dims, const int* r0, const 
         field[field_index(r0[0] + x, r0[1] + y, r0[2] + z, dims)] = d3[((size_t)z * rd[1] + y) * rd[0] + x];
 }
 
+void HostGrid::refuse_if_broken() const {
+  if (broken_)
+    throw std::runtime_error("grid: an update failed part way (out of memory), so its cell lists no longer match its "
+                             "triangles; build a new grid");
+}
+
 GridView HostGrid::view() const {
+  refuse_if_broken();
   GridView g;
   g.origin = origin_;
   g.cell = cell_;
@@ -411,6 +418,7 @@ GridView HostGrid::view() const {
 }
 
 GridArrays HostGrid::arrays() const {
+  refuse_if_broken();
   GridArrays a;
   a.keys = keys_.data();
   a.n_slots = keys_.size();
@@ -542,6 +550,7 @@ void HostGrid::rebuild_table(size_t min_cells) {
 }
 
 const HostBvh& HostGrid::bvh(int threads) const {
+  refuse_if_broken();
   if (!bvh_ready_) {  // after an update the same triangles moved: the same tree, new boxes
     bvh_.refit(tri_.data(), n_faces_, objects(), threads);
     bvh_ready_ = true;
@@ -550,6 +559,7 @@ const HostBvh& HostGrid::bvh(int threads) const {
 }
 
 int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads) {
+  refuse_if_broken();
   if (n_vertices != n_vertices_) throw std::invalid_argument("update: vertex count changed (" + std::to_string(n_vertices) + " != " + std::to_string(n_vertices_) + ")");
   const int nt = thread_count(threads);
   // refuse before changing anything: a failed update leaves the grid as it was
@@ -668,6 +678,14 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     for (int64_t i = 0; i < m; ++i)
       std::copy(tri_.data() + 9 * (size_t)moved[i], tri_.data() + 9 * (size_t)moved[i] + 9, out.data() + 9 * i);
   };
+  // From here on the grid changes: an exception past this point (an allocation) marks it broken.
+  struct Unfinished {
+    bool& broken;
+    bool done = false;
+    ~Unfinished() {
+      if (!done) broken = true;
+    }
+  } unfinished{broken_};
   moved_ = moved;
   keep_corners(moved_tri_[1]);
   moved_obj_.assign(has_objects_ ? m : 0, 0);
@@ -677,6 +695,10 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int64_t i = 0; i < m; ++i) std::copy(new_tri.data() + 9 * i, new_tri.data() + 9 * i + 9, tri_.data() + 9 * (size_t)moved[i]);
   moved_tri_[0] = std::move(new_tri);
+  if (fail_next_update_) {  // the tests' fault: the corners moved, the lists not yet
+    fail_next_update_ = false;
+    throw std::bad_alloc();
+  }
   bins_moved_ = moved;
   bins_ = ins;
   dirty_keys_ = std::move(dirty_keys);
@@ -794,6 +816,7 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   }
   build_dirty_distance(threads);
   bound_dirty();
+  unfinished.done = true;
   return m;
 }
 

@@ -106,7 +106,17 @@ class HostGrid {
   // know CUDA; freed with the grid).
   std::shared_ptr<void>& device_mirror() const { return device_mirror_; }
 
+  // For the tests: the next update fails part way, after it has begun to change the grid, as an
+  // allocation there would (the memory checks run before that point; a vector's reallocation or
+  // the table's rebuild can still fail after it).
+  void fail_next_update() { fail_next_update_ = true; }
+  bool broken() const { return broken_; }
+
  private:
+  // An update that failed after it had begun to change the grid leaves lists and corners that
+  // disagree: every later use refuses (view, arrays, bvh, update), rather than trace such a grid.
+  void refuse_if_broken() const;
+  bool broken_ = false, fail_next_update_ = false;
   void fill_triangles(int threads);  // tri_ from verts_ and faces_
   void rebuild_table(size_t min_cells);
   int64_t insert_key(uint64_t key);  // slot of key, created if absent (single-threaded use)
