@@ -18,6 +18,7 @@ EXPECTED = {
     "lanes of a warp at different kinds of sync": "deadlock",
     "launch of no blocks": "invalid configuration",
     "block of 2048 threads": "invalid configuration",
+    "kernel given a host pointer": "parameter 0 is not device memory",
     "host-to-device copy into host memory": "destination of 4 bytes is not inside one device allocation",
     "copy past the end of an allocation": "destination of 260 bytes is not inside one device allocation",
     "host-to-device copy from device memory": "source of 4 bytes is device memory",

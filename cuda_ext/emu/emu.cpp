@@ -399,6 +399,13 @@ DeviceOpen::~DeviceOpen() {
   if (--g_open == 0) protect_all(PROT_NONE);
 }
 
+void require_kernel_pointer(const void* p, int index) {
+  std::lock_guard<std::mutex> lock(g_mutex);
+  if (!p || touches_device(p)) return;
+  fail(cudaErrorIllegalAddress, "an illegal memory access was encountered (the kernel's parameter " +
+                                    std::to_string(index) + " is not device memory: a host pointer?)");
+}
+
 int require_device(const void* p, size_t n, const char* what) {
   if (n == 0) return 0;
   if (in_device(p, n)) return 0;

@@ -68,6 +68,9 @@ std::vector<std::pair<std::string, std::string>> cuda_emu_checks() {
   SDPRT_LAUNCH(votes_and_shared, 1, 2048)(d.p);
   r.emplace_back("block of 2048 threads", last());
 
+  SDPRT_LAUNCH(votes_and_shared, 1, 64)(host.data());
+  r.emplace_back("kernel given a host pointer", last());
+
   cudaMemcpy(host.data(), host.data() + 1, 4, cudaMemcpyHostToDevice);
   r.emplace_back("host-to-device copy into host memory", last());
 

@@ -22,13 +22,17 @@
 //   the allocation; the library calls check their device ranges the same way;
 // - a failed launch or call leaves a sticky error that every later call returns, as a device
 //   context does after a fault (the host code's check() then throws with its message);
-// - launch shapes: no empty grid, at most 1024 threads a block.
+// - launch shapes: no empty grid, at most 1024 threads a block;
+// - a kernel's pointer parameters: each null or inside a live device allocation (a host pointer
+//   passed to a kernel faults on a GPU, and reads the host's memory here). Pointers inside a struct
+//   parameter (GridView, RetraceArgs) are not seen.
 #pragma once
 #include <cstddef>
 #include <cstdint>
 #include <functional>
 #include <string>
 #include <tuple>
+#include <type_traits>
 #include <utility>
 
 struct uint3 {
@@ -77,6 +81,8 @@ struct DeviceOpen {
 };
 // 0 when [p, p + n) is device memory, else records and returns an illegal-address error
 int require_device(const void* p, size_t n, const char* what);
+// a launch's parameter `index`, a pointer: null or device memory, else an illegal-address error
+void require_kernel_pointer(const void* p, int index);
 
 // kernel<<<grid, block>>>(args...) as SDPRT_LAUNCH(kernel, grid, block)(args...): the arguments
 // converted to the kernel's parameters and copied, as a launch does
@@ -87,7 +93,16 @@ struct Launch {
   template <class... A>
   void operator()(A&&... a) const {
     const std::tuple<P...> args(std::forward<A>(a)...);
+    check_pointers(args, std::index_sequence_for<P...>{});
     run_grid(grid, block, [&] { std::apply(kernel, args); });
+  }
+  template <size_t... I>
+  static void check_pointers(const std::tuple<P...>& args, std::index_sequence<I...>) {
+    (check_one(std::get<I>(args), (int)I), ...);
+  }
+  template <class T>
+  static void check_one(const T& v, int index) {
+    if constexpr (std::is_pointer_v<T>) require_kernel_pointer((const void*)v, index);
   }
 };
 template <class... P>
