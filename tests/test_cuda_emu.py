@@ -19,6 +19,7 @@ EXPECTED = {
     "launch of no blocks": "invalid configuration",
     "block of 2048 threads": "invalid configuration",
     "kernel given a host pointer": "parameter 0 is not device memory",
+    "kernel given a view of host memory": "parameter 0 (its field tri) is not device memory",
     "host-to-device copy into host memory": "destination of 4 bytes is not inside one device allocation",
     "copy past the end of an allocation": "destination of 260 bytes is not inside one device allocation",
     "host-to-device copy from device memory": "source of 4 bytes is device memory",

@@ -14,6 +14,20 @@
 #define SDPRT_LAUNCH(kernel, grid, block) kernel<<<grid, block>>>
 #endif
 
+#if defined(SDPRT_CUDA_EMU)
+#include <sdprt/grid.h>
+
+#include <array>
+
+namespace sdprt {
+// the device pointers of a GridView, which the emulated device checks at every launch given one
+inline std::array<std::pair<std::string, const void*>, 7> emu_pointers(const GridView& g) {
+  return {{{"keys", g.keys}, {"start", g.start}, {"count", g.count}, {"tri_index", g.tri_index}, {"tri", g.tri},
+           {"tri_object", g.tri_object}, {"dist", g.dist}}};
+}
+}  // namespace sdprt
+#endif
+
 namespace sdprt {
 
 inline void check(cudaError_t e, const char* what) {

@@ -352,6 +352,19 @@ struct RetraceArgs {
   unsigned long long* counters;  // kRayKinds of them, then the changed words
 };
 
+#if defined(SDPRT_CUDA_EMU)
+// what the emulated device checks at each launch given a RetraceArgs: every pointer of it
+std::vector<std::pair<std::string, const void*>> emu_pointers(const RetraceArgs& a) {
+  std::vector<std::pair<std::string, const void*>> v = {
+      {"pos", a.pos},     {"nrm", a.nrm},     {"dirs", a.dirs},       {"exclude", a.exclude},
+      {"mask", a.mask},   {"order", a.order}, {"moved", a.moved},     {"bits", a.bits},
+      {"changed", a.changed}, {"counters", a.counters}};
+  for (const auto& f : emu_pointers(a.g)) v.emplace_back("g." + f.first, f.second);
+  for (const auto& f : emu_pointers(a.dirty)) v.emplace_back("dirty." + f.first, f.second);
+  return v;
+}
+#endif
+
 constexpr int kChanged = kRayKinds;
 
 __global__ void retrace_words(RetraceArgs a) {

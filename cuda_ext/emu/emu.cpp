@@ -399,11 +399,12 @@ DeviceOpen::~DeviceOpen() {
   if (--g_open == 0) protect_all(PROT_NONE);
 }
 
-void require_kernel_pointer(const void* p, int index) {
+void require_kernel_pointer(const void* p, int index, const std::string& field) {
   std::lock_guard<std::mutex> lock(g_mutex);
   if (!p || touches_device(p)) return;
   fail(cudaErrorIllegalAddress, "an illegal memory access was encountered (the kernel's parameter " +
-                                    std::to_string(index) + " is not device memory: a host pointer?)");
+                                    std::to_string(index) + (field.empty() ? "" : " (its field " + field + ")") +
+                                    " is not device memory: a host pointer?)");
 }
 
 int require_device(const void* p, size_t n, const char* what) {

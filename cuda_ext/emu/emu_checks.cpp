@@ -41,6 +41,8 @@ __global__ void split_syncs(int* out) {
 
 __global__ void read_past_end(const float* p, int n, float* out) { out[0] = p[n]; }
 
+__global__ void read_view(GridView g, float* out) { out[0] = g.tri ? g.tri[0] : 0.f; }
+
 std::string last() {
   const cudaError_t e = cudaGetLastError();
   std::string s = e == cudaSuccess ? "no error" : cudaGetErrorString(e);
@@ -70,6 +72,14 @@ std::vector<std::pair<std::string, std::string>> cuda_emu_checks() {
 
   SDPRT_LAUNCH(votes_and_shared, 1, 64)(host.data());
   r.emplace_back("kernel given a host pointer", last());
+  {
+    GridView g{};
+    std::vector<float> tri(9, 0.f);
+    g.tri = tri.data();
+    DeviceBuffer<float> o(1);
+    SDPRT_LAUNCH(read_view, 1, 1)(g, o.p);
+    r.emplace_back("kernel given a view of host memory", last());
+  }
 
   cudaMemcpy(host.data(), host.data() + 1, 4, cudaMemcpyHostToDevice);
   r.emplace_back("host-to-device copy into host memory", last());

@@ -24,8 +24,9 @@
 //   context does after a fault (the host code's check() then throws with its message);
 // - launch shapes: no empty grid, at most 1024 threads a block;
 // - a kernel's pointer parameters: each null or inside a live device allocation (a host pointer
-//   passed to a kernel faults on a GPU, and reads the host's memory here). Pointers inside a struct
-//   parameter (GridView, RetraceArgs) are not seen.
+//   passed to a kernel faults on a GPU, and reads the host's memory here); and so the pointers of
+//   a struct parameter whose type lists them, by a function emu_pointers(const T&) found beside it
+//   (GridView: cuda/device.cuh; RetraceArgs: cuda/retrace_cuda.cu) returning (name, pointer) pairs.
 #pragma once
 #include <cstddef>
 #include <cstdint>
@@ -81,8 +82,15 @@ struct DeviceOpen {
 };
 // 0 when [p, p + n) is device memory, else records and returns an illegal-address error
 int require_device(const void* p, size_t n, const char* what);
-// a launch's parameter `index`, a pointer: null or device memory, else an illegal-address error
-void require_kernel_pointer(const void* p, int index);
+// a launch's parameter `index` (or its field `field`), a pointer: null or device memory, else an
+// illegal-address error
+void require_kernel_pointer(const void* p, int index, const std::string& field = "");
+
+// does T list its device pointers (emu_pointers, found by argument-dependent lookup)?
+template <class T, class = void>
+struct has_emu_pointers : std::false_type {};
+template <class T>
+struct has_emu_pointers<T, std::void_t<decltype(emu_pointers(std::declval<const T&>()))>> : std::true_type {};
 
 // kernel<<<grid, block>>>(args...) as SDPRT_LAUNCH(kernel, grid, block)(args...): the arguments
 // converted to the kernel's parameters and copied, as a launch does
@@ -102,7 +110,11 @@ struct Launch {
   }
   template <class T>
   static void check_one(const T& v, int index) {
-    if constexpr (std::is_pointer_v<T>) require_kernel_pointer((const void*)v, index);
+    if constexpr (std::is_pointer_v<T>) {
+      require_kernel_pointer((const void*)v, index);
+    } else if constexpr (has_emu_pointers<T>::value) {
+      for (const auto& f : emu_pointers(v)) require_kernel_pointer(f.second, index, f.first);
+    }
   }
 };
 template <class... P>
