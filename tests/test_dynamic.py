@@ -212,6 +212,22 @@ def test_incremental_equals_full_on_shipped_animated_scenes():
         assert total / 3 < rf.rays_traced, name  # a step costs less than a rebake
 
 
+def test_rows_differ_marks_a_row_that_differs_in_any_column():
+    from sdprt.dynamic import rows_differ
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(500, 3)).astype(np.float32)
+    b = a.copy()
+    changed = rng.choice(500, 40, replace=False)
+    b[changed, rng.integers(0, 3, 40)] += 1.0
+    b[7, 2] = np.nan  # a NaN differs from itself
+    expect = np.zeros(500, bool)
+    expect[changed] = True
+    expect[7] = True
+    assert np.array_equal(rows_differ(a, b), expect)
+    assert not rows_differ(a, a.copy()).any()
+
+
 def test_changed_words_are_exactly_the_changes():
     x, w = designs.load(9)
     scene = load_scene("default")

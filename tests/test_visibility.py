@@ -577,3 +577,19 @@ def test_tracer_inputs_are_unit_exponent_and_device_coordinates():
         assert e == e2 and v32.dtype == np.float32 and v32.flags["C_CONTIGUOUS"]
         assert np.array_equal(v32, ref)
         assert cell == math.ldexp(0.5, -e2) and tmax == math.ldexp(2.0, -e2)
+
+
+def test_unit_float32_rounds_as_ldexp_does_at_every_exponent():
+    # the product by 2^-e must give ldexp's floats bit for bit, also where the results are subnormal
+    # and where 2^-e itself would overflow or underflow float64 (there it falls back to ldexp)
+    rng = np.random.default_rng(11)
+    base = rng.normal(size=(300, 3))
+    for e in (-1074, -1060, -1000, -999, -126, -40, -1, 0, 1, 40, 149, 999, 1000, 1023):
+        v = np.ldexp(base / 8, e)  # |base| < 8: finite at e = 1023
+        center = np.ldexp(rng.normal(size=3) / 8, e)
+        ref = np.ascontiguousarray(np.ldexp(np.asarray(v) - center, -e), dtype=np.float32)
+        out = V.unit_float32(v, center, e)
+        assert out.dtype == np.float32 and out.flags["C_CONTIGUOUS"]
+        assert np.array_equal(out.view(np.uint32), ref.view(np.uint32)), e
+    out = V.unit_float32(np.asfortranarray(base), np.zeros(3), 0)
+    assert out.flags["C_CONTIGUOUS"] and np.array_equal(out, base.astype(np.float32))

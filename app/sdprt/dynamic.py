@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .visibility import faces_in_z_order, morton_order, offset_scale, unit_exponent, words_per_vertex
+from .visibility import faces_in_z_order, morton_order, offset_scale, unit_exponent, unit_float32, words_per_vertex
 from .progress import sweep_running
 
 GROUPS = (0, 1)  # the occluders' groups: objects without animation, then the others
@@ -50,6 +50,13 @@ REBAKE_FRACTION = 0.5
 # Beams through the surface-area-heuristic tree (seventh session) take 0.61-0.63 of the time they
 # took through the implicit one (a whole bunny by beams, its moved patch's rays): 150 -> 100.
 BEAM_RAY_NS, SWEEP_BIN_NS, SWEEP_RAY_NS = 100.0, 22.0, 35.0
+
+
+def rows_differ(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The rows of two (n, 3) arrays that differ in a column (a NaN differs from itself). Column by
+    column: numpy's axis-1 reduction of an (n, 3) array took 9x as long (the bunny 1.0 -> 0.1 ms)."""
+    ne = a != b
+    return ne[:, 0] | ne[:, 1] | ne[:, 2]
 
 
 def _popcount(bits: np.ndarray) -> int:
@@ -77,7 +84,7 @@ def _add(total: dict, s: dict, kind: str, per_object: dict | None = None) -> Non
 class ObjectState:
     local_pos: np.ndarray  # (V, 3) float32, relative to the object's local centre
     local_nrm: np.ndarray  # (V, 3) float64
-    world_pos: np.ndarray  # (V, 3) float32, relative to the scene centre
+    world_pos: np.ndarray | None  # (V, 3) float32, relative to the scene centre; None alone in a scene
     world_nrm: np.ndarray  # (V, 3) float64
     rotation: np.ndarray  # (3, 3) R_o
     self_bits: np.ndarray  # (V, W) uint32
@@ -325,10 +332,11 @@ class DynamicScene:
 
     def _make_inputs(self, i: int, lv, ln, M):
         R = M[:3, :3]
-        wv = lv @ R.T + M[:3, 3]
         wn = ln @ R.T
-        local_pos = np.ascontiguousarray(np.ldexp(lv - self.local_centres[i], -self.local_exp[i]), dtype=np.float32)
-        world_pos = np.ascontiguousarray(np.ldexp(wv - self.scene_centre, -self.world_exp), dtype=np.float32)
+        local_pos = unit_float32(lv, self.local_centres[i], self.local_exp[i])
+        # world positions serve only the rays between objects: a scene of one object has none
+        world_pos = (unit_float32(lv @ R.T + M[:3, 3], self.scene_centre, self.world_exp) if self._multi
+                     else None)
         return local_pos, np.ascontiguousarray(ln), world_pos, np.ascontiguousarray(wn), R
 
     def _tmax_local(self, i: int) -> float:
@@ -402,7 +410,7 @@ class DynamicScene:
             if lp is st.local_pos and ln is st.local_nrm:  # the cached inputs: nothing changed
                 moved = np.zeros(o.n_vertices, bool)
             else:
-                moved = (np.any(lp != st.local_pos, axis=1) | np.any(ln != st.local_nrm, axis=1))
+                moved = rows_differ(lp, st.local_pos) | rows_differ(ln, st.local_nrm)
             if not moved.any():
                 self_changed.append(np.zeros(o.n_vertices, bool))
                 _count(counters, per[i], "rays_skipped_static", o.n_vertices * len(self.points))
@@ -455,8 +463,8 @@ class DynamicScene:
                     turned = np.zeros(o.n_vertices, bool)
                     moved = self_changed[i] | rotated
                 else:
-                    turned = np.any(wn != st.world_nrm, axis=1)
-                    moved = np.any(wp != st.world_pos, axis=1) | turned | self_changed[i] | rotated
+                    turned = rows_differ(wn, st.world_nrm)
+                    moved = rows_differ(wp, st.world_pos) | turned | self_changed[i] | rotated
                 if rotated or turned.any():
                     self._fronts[i] = None  # its receivers' hemispheres turned
                 st.world_pos, st.world_nrm = wp, wn

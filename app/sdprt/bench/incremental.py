@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from .. import designs
-from ..dynamic import DynamicScene
+from ..dynamic import DynamicScene, rows_differ
 from ..scene.rotation import axis_angle, rigid
 from ..visibility import trace_sweep
 
@@ -194,7 +194,7 @@ def run(mesh, fractions=(0.01, 0.05, 0.2, 1.0), t: int = 21, log=print, backend:
         if motion == "bulge":
             o = scene.objects[0]
             n1 = o.local_normals(1.0)
-            moved = np.any(o.local_vertices(1.0) != o.rest_vertices, axis=1) | np.any(n1 != o.local_normals(0.0), axis=1)
+            moved = rows_differ(o.local_vertices(1.0), o.rest_vertices) | rows_differ(n1, o.local_normals(0.0))
             floor = int(np.count_nonzero(n1[moved] @ x.T > 0))
         row = {"mesh": mesh.name, "backend": backend, "motion": motion, "fraction": f, "faces": mesh.n_faces,
                "triangles_moved": moved_tris,
