@@ -130,7 +130,7 @@ def test_z_order_of_the_core_is_the_numpy_definition(bits):
         V.morton_order(np.zeros((6, 2)), bits)
 
 
-@pytest.mark.parametrize("scale", [1.0, 1e-150, 1e150])
+@pytest.mark.parametrize("scale", [1.0, 1e-150, 1e150, 1e-305, 1e302])  # the last two: 2^-e past 2^±1000
 def test_area_weighted_normals_of_the_core_are_the_numpy_definition(scale):
     # the same floats, bit for bit: soups with zero-area and repeated faces, isolated vertices,
     # meshes far from the origin and at extreme scales

@@ -1,5 +1,6 @@
 #include "normals_cpu.h"
 
+#include <algorithm>
 #include <cmath>
 #include <vector>
 
@@ -8,19 +9,39 @@ namespace sdprt {
 void area_weighted_normals(const double* v, int64_t nv, const int32_t* faces, int64_t nf, double* out) {
   // the rescale of mesh.py: about the box centre, by 2^-e where m = frexp(max |v - c|)'s e
   double lo[3] = {INFINITY, INFINITY, INFINITY}, hi[3] = {-INFINITY, -INFINITY, -INFINITY};
+  // compares, not std::fmin and std::fmax: those are library calls here (no fast-math), 18% of
+  // the time; a NaN is passed over by both alike
   for (int64_t i = 0; i < nv; ++i)
-    for (int a = 0; a < 3; ++a) lo[a] = std::fmin(lo[a], v[3 * i + a]), hi[a] = std::fmax(hi[a], v[3 * i + a]);
+    for (int a = 0; a < 3; ++a) {
+      const double x = v[3 * i + a];
+      lo[a] = x < lo[a] ? x : lo[a];
+      hi[a] = x > hi[a] ? x : hi[a];
+    }
   double c[3] = {0, 0, 0}, m = 0;
   if (nv > 0) {
     for (int a = 0; a < 3; ++a) c[a] = 0.5 * (lo[a] + hi[a]);
     for (int64_t i = 0; i < nv; ++i)
-      for (int a = 0; a < 3; ++a) m = std::fmax(m, std::fabs(v[3 * i + a] - c[a]));
+      for (int a = 0; a < 3; ++a) {
+        const double d = std::fabs(v[3 * i + a] - c[a]);
+        m = d > m ? d : m;
+      }
   }
   const bool scaled = m > 0 && std::isfinite(m);
   int e = 0;
   if (scaled) std::frexp(m, &e);
   std::vector<double> p(3 * (size_t)nv);
-  for (int64_t i = 0; i < 3 * nv; ++i) p[i] = scaled ? std::ldexp(v[i] - c[i % 3], -e) : v[i];
+  if (!scaled) {
+    std::copy(v, v + 3 * nv, p.begin());
+  } else if (e > -1000 && e < 1000) {
+    // the product by 2^-e is exact, as ldexp is (both round a subnormal result the same way),
+    // without a library call per coordinate (with the compares above, the bunny 2.9 -> 1.6 ms)
+    const double s = std::ldexp(1.0, -e);
+    for (int64_t i = 0; i < nv; ++i)
+      for (int a = 0; a < 3; ++a) p[3 * i + a] = (v[3 * i + a] - c[a]) * s;
+  } else {
+    for (int64_t i = 0; i < nv; ++i)
+      for (int a = 0; a < 3; ++a) p[3 * i + a] = std::ldexp(v[3 * i + a] - c[a], -e);
+  }
   for (int64_t i = 0; i < 3 * nv; ++i) out[i] = 0.0;
   for (int64_t t = 0; t < nf; ++t) {
     const double* A = p.data() + 3 * (size_t)faces[3 * t];
