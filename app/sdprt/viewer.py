@@ -518,7 +518,10 @@ class Viewer:
         rep = p.last.report if p.last is not None else None
         if rep is not None:
             c = rep.counters
-            imgui.text(f"last update: {update_time(rep)}, {rep.rays_traced:,} rays traced")
+            # the rays first and the time wrapped: with the wait beside it the line was wider
+            # than the panel, which cut off the rays
+            imgui.text(f"last update: {rep.rays_traced:,} rays traced")
+            imgui.text_wrapped(f"  {update_time(rep)}")
             imgui.text(f"  self {c['rays_traced_self']:,}  cross {c['rays_traced_cross']:,}")
             imgui.text(f"  settled by the moved triangles alone: {c.get('rays_traced_moved_only', 0):,}")
             imgui.text(f"  skipped: clean {c['rays_skipped_clean']:,}  static {c['rays_skipped_static']:,}")
