@@ -477,6 +477,41 @@ def test_grid_updates_of_the_same_triangles_bin_as_the_first_time():
         assert np.array_equal(bits, fresh), f"step {step} ({name})"
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_grid_update_moving_a_vertex_past_the_cell_keys_is_refused_and_changes_nothing(threads):
+    # the cells' keys hold 2^21 cells an axis: a vertex 2^19 cells or more from the grid's origin
+    # is refused before the update changes anything, naming the first such vertex (a coordinate
+    # that is not finite is refused before, by the binding's check of its input)
+    from sdprt import _core
+    from sdprt import visibility as V
+
+    from conftest import ball_over_slab
+
+    a, f, n, ball = ball_over_slab(2.0, 1.3)
+    i, j = (int(k) for k in np.flatnonzero(ball)[[3, 7]])
+    x, _ = designs.load(5)
+    g = _core.Grid(a, f, None, 0.0, 1)
+    entries, cells = g.entries, g.occupied_cells
+    far = a.copy()
+    far[i, 1] += np.float32(2.0 ** 19) * np.float32(g.cell_size)
+    far[j, 2] -= np.float32(2.0 ** 20) * np.float32(g.cell_size)
+    with pytest.raises(ValueError, match=f"vertex {i} moved more than 2\\^19 cells"):
+        g.update(far, threads)
+    far[i] = a[i]
+    with pytest.raises(ValueError, match=f"vertex {j} moved more than 2\\^19 cells"):
+        g.update(far, threads)
+    far[j, 0] = np.inf
+    with pytest.raises(ValueError, match=f"non-finite value .* at row {j}"):
+        g.update(far, threads)
+    assert not g.broken and g.entries == entries and g.occupied_cells == cells
+    bits = np.zeros((len(a), V.words_per_vertex(len(x))), np.uint32)
+    fresh = np.zeros_like(bits)
+    _core.trace(g, a, n, x, bits, 0, len(a), np.inf, V.offset_scale(a), None, None, "grid", 1, None)
+    _core.trace(_core.Grid(a, f, None, 0.0, 1), a, n, x, fresh, 0, len(a), np.inf, V.offset_scale(a), None, None,
+                "grid", 1, None)
+    assert np.array_equal(bits, fresh)
+
+
 def test_a_grid_update_that_fails_part_way_refuses_every_later_use():
     # An update can still fail after it has begun to change the grid (an allocation: a vector's
     # reallocation, the table's rebuild), which would leave lists that no longer match the

@@ -562,19 +562,22 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   refuse_if_broken();
   if (n_vertices != n_vertices_) throw std::invalid_argument("update: vertex count changed (" + std::to_string(n_vertices) + " != " + std::to_string(n_vertices_) + ")");
   const int nt = thread_count(threads);
-  // refuse before changing anything: a failed update leaves the grid as it was
-  for (int64_t i = 0; i < 3 * n_vertices; ++i) {
-    const double c = ((double)vertices[i] - (double)origin_[i % 3]) / (double)cell_;
-    if (!(std::abs(c) < kMaxCellsPerAxis))
-      throw std::invalid_argument("update: vertex " + std::to_string(i / 3) +
-                                  " moved more than 2^19 cells away from the grid's origin");
-  }
-  clear_dirty();
+  // refuse before changing anything: a failed update leaves the grid as it was (the check, in
+  // the same parallel pass as the moved flags, names the first vertex too far)
   std::vector<uint8_t> vmoved(n_vertices, 0);
-#pragma omp parallel for num_threads(nt) schedule(static)
+  int64_t first_far = n_vertices;
+#pragma omp parallel for num_threads(nt) schedule(static) reduction(min : first_far)
   for (int64_t v = 0; v < n_vertices; ++v) {
+    for (int a = 0; a < 3; ++a) {
+      const double c = ((double)vertices[3 * v + a] - (double)origin_[a]) / (double)cell_;
+      if (!(std::abs(c) < kMaxCellsPerAxis) && v < first_far) first_far = v;
+    }
     vmoved[v] = std::memcmp(vertices + 3 * v, verts_.data() + 3 * v, 3 * sizeof(float)) != 0;
   }
+  if (first_far < n_vertices)
+    throw std::invalid_argument("update: vertex " + std::to_string(first_far) +
+                                " moved more than 2^19 cells away from the grid's origin");
+  clear_dirty();
   std::vector<int32_t> moved;
   for (int64_t t = 0; t < n_faces_; ++t) {
     const int32_t* f = faces_.data() + 3 * t;
