@@ -176,6 +176,7 @@ class DynamicScene:
         self.t: float | None = None
         self.states: list[ObjectState] = []
         self._fronts: list[np.ndarray | None] = [None] * len(self.objects)
+        self._self_fronts: list[np.ndarray | None] = [None] * len(self.objects)
         # each object's last inputs, with what they were made from: a state that did not change
         # hands back the same arrays, which the step then recognises without comparing them
         self._input_cache: list[tuple | None] = [None] * len(self.objects)
@@ -290,8 +291,7 @@ class DynamicScene:
             else:
                 s, _ = self._retrace(self.world_grids[g], st.world_pos, st.world_nrm, self.directions(i), part, moved,
                                      self._tmax_world(), offset_scale(st.world_pos),
-                                     np.full(len(st.world_pos), i, np.int32), mask, self.orders[i],
-                                     None if moved.any() else self._front(i))
+                                     np.full(len(st.world_pos), i, np.int32), mask, self.orders[i], self._front(i))
                 _add(counters, s, "cross", per)
             st.cross_parts[g] = part
             mask = np.ascontiguousarray(st.self_bits & part)  # the next group traces what this leaves open
@@ -306,13 +306,31 @@ class DynamicScene:
 
     def _front(self, i: int) -> np.ndarray | None:
         """Object i's hemisphere words (in_front of each receiver's world normal and each world
-        node), kept while neither moves: what a still object's retrace would compute again."""
+        node), kept while the object does not turn (the rows of receivers whose normals turned
+        are made anew at each step): what its retrace would compute again."""
         if self.backend == "cuda":
             return None
         if self._fronts[i] is None:
             st = self.states[i]
             self._fronts[i] = self._core.front_words(st.world_nrm, self.directions(i), self.threads)
         return self._fronts[i]
+
+    def _self_front(self, i: int, ln: np.ndarray, moved: np.ndarray) -> np.ndarray | None:
+        """Object i's hemisphere words in its own frame (its local normals and the nodes), for
+        its self-visibility's retrace: kept between steps, the rows of the receivers that moved
+        made anew. A step would otherwise compute every receiver's words again, most of them only
+        to count the rays it skips (the bunny: ~40M instructions a step)."""
+        if self.backend == "cuda":
+            return None
+        f = self._self_fronts[i]
+        if f is None:
+            f = self._core.front_words(np.ascontiguousarray(ln), self.points, self.threads)
+        else:
+            idx = np.flatnonzero(moved)
+            if len(idx):
+                f[idx] = self._core.front_words(np.ascontiguousarray(ln[idx]), self.points, self.threads)
+        self._self_fronts[i] = f
+        return f
 
     # -- the inputs of a state ---------------------------------------------------------------
     def _inputs(self, i: int, t: float):
@@ -362,6 +380,7 @@ class DynamicScene:
         per = [dict.fromkeys(COUNTERS, 0) for _ in self.objects]
         self.states, self.local_grids = [], []
         self._fronts = [None] * len(self.objects)
+        self._self_fronts = [None] * len(self.objects)
         for i, o in enumerate(self.objects):
             lp, ln, wp, wn, R = self._inputs(i, t)
             g = core.Grid(lp, self.local_faces[i], None, 0.0, self.threads)
@@ -422,6 +441,7 @@ class DynamicScene:
                 self.local_grids[i] = g
                 st.self_bits = np.zeros_like(old_bits)
                 s = self._self_trace(i, g, lp, ln, st.self_bits)
+                self._self_fronts[i] = None  # most receivers' hemispheres turned
                 counters["full_rebakes"] += 1
                 counters["triangles_moved"] += o.n_faces
                 words = np.flatnonzero((st.self_bits != old_bits).ravel())
@@ -430,7 +450,7 @@ class DynamicScene:
                 counters["triangles_moved"] += g.update(lp, self.threads)
                 counters["dirty_cells"] += g.dirty_cells
                 s, words = self._retrace(g, lp, ln, self.points, st.self_bits, moved, self._tmax_local(i),
-                                         offset_scale(lp), None, None, self.orders[i])
+                                         offset_scale(lp), None, None, self.orders[i], self._self_front(i, ln, moved))
             _add(counters, s, "self", per[i])
             sc = moved.copy()
             sc[np.asarray(words, np.int64) // self.W] = True
@@ -465,8 +485,13 @@ class DynamicScene:
                 else:
                     turned = rows_differ(wn, st.world_nrm)
                     moved = rows_differ(wp, st.world_pos) | turned | self_changed[i] | rotated
-                if rotated or turned.any():
-                    self._fronts[i] = None  # its receivers' hemispheres turned
+                if rotated:
+                    self._fronts[i] = None  # every receiver's hemisphere turned
+                elif turned.any() and self._fronts[i] is not None:
+                    # a deforming object's hemisphere words: those of the receivers that turned anew
+                    idx = np.flatnonzero(turned)
+                    self._fronts[i][idx] = self._core.front_words(np.ascontiguousarray(wn[idx]), self.directions(i),
+                                                                  self.threads)
                 st.world_pos, st.world_nrm = wp, wn
                 if not moved.any() and n_moved == 0:
                     _count(counters, per[i], "rays_skipped_static", o.n_vertices * len(self.points))
