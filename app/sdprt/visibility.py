@@ -109,16 +109,17 @@ class BakeResult:
         return out
 
 
-def device_coordinates(vertices, center=None) -> tuple[np.ndarray, np.ndarray]:
-    """float32 geometry relative to `center` (default: the middle of the bounding box), taken in
-    float64 before rounding: moving a scene far from the origin then costs no precision, and
-    float32 holds the shape as well as it would at the origin (DESIGN.md invariant 3)."""
+def device_coordinates(vertices, center=None, e: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """float32 geometry relative to `center` (default: the middle of the bounding box) and scaled
+    by 2^-e, taken in float64 before rounding: moving a scene far from the origin then costs no
+    precision, and float32 holds the shape as well as it would at the origin (DESIGN.md invariant
+    3). Coordinates that overflow float32 are refused."""
     v = np.asarray(vertices, dtype=np.float64)
     center = box_center(v) if center is None else np.asarray(center, dtype=np.float64)
-    rel = v - center
-    if largest_magnitude(rel) >= 3.0e38:
+    rel = unit_float32(v, center, e)
+    if largest_magnitude(rel) >= 3.0e38:  # rounded to infinity, or within float32's last steps
         raise ValueError("coordinates relative to the scene centre overflow float32")
-    return np.ascontiguousarray(rel, dtype=np.float32), center
+    return rel, center
 
 
 def box_center(v: np.ndarray) -> np.ndarray:
@@ -161,9 +162,7 @@ def tracer_inputs(vertices, cell_size=0.0, max_distance=math.inf) -> tuple[np.nd
     v = np.asarray(vertices, dtype=np.float64)
     center = box_center(v)
     e2 = unit_exponent(v, center)
-    v32 = unit_float32(v, center, e2)
-    if largest_magnitude(v32) >= 3.0e38:  # an infinite coordinate (finite ones are now below 1)
-        raise ValueError("coordinates relative to the scene centre overflow float32")
+    v32, _ = device_coordinates(v, center, e2)
     tmax = math.ldexp(float(max_distance), -e2) if math.isfinite(max_distance) else math.inf
     return v32, math.ldexp(float(cell_size), -e2), tmax, e2
 
