@@ -322,15 +322,18 @@ class DynamicScene:
         to count the rays it skips (the bunny: ~40M instructions a step)."""
         if self.backend == "cuda":
             return None
-        f = self._self_fronts[i]
-        if f is None:
-            f = self._core.front_words(np.ascontiguousarray(ln), self.points, self.threads)
+        if self._self_fronts[i] is None:
+            self._self_fronts[i] = self._core.front_words(np.ascontiguousarray(ln), self.points, self.threads)
         else:
-            idx = np.flatnonzero(moved)
-            if len(idx):
-                f[idx] = self._core.front_words(np.ascontiguousarray(ln[idx]), self.points, self.threads)
-        self._self_fronts[i] = f
-        return f
+            self._renew_front_rows(self._self_fronts[i], ln, moved, self.points)
+        return self._self_fronts[i]
+
+    def _renew_front_rows(self, words: np.ndarray, nrm: np.ndarray, rows: np.ndarray, dirs: np.ndarray) -> None:
+        """The hemisphere words of the receivers flagged in `rows`, made anew in place from their
+        normals `nrm` (all receivers') and the directions."""
+        idx = np.flatnonzero(rows)
+        if len(idx):
+            words[idx] = self._core.front_words(np.ascontiguousarray(nrm[idx]), dirs, self.threads)
 
     # -- the inputs of a state ---------------------------------------------------------------
     def _inputs(self, i: int, t: float):
@@ -487,11 +490,8 @@ class DynamicScene:
                     moved = rows_differ(wp, st.world_pos) | turned | self_changed[i] | rotated
                 if rotated:
                     self._fronts[i] = None  # every receiver's hemisphere turned
-                elif turned.any() and self._fronts[i] is not None:
-                    # a deforming object's hemisphere words: those of the receivers that turned anew
-                    idx = np.flatnonzero(turned)
-                    self._fronts[i][idx] = self._core.front_words(np.ascontiguousarray(wn[idx]), self.directions(i),
-                                                                  self.threads)
+                elif turned.any() and self._fronts[i] is not None:  # a deforming object: its turned receivers
+                    self._renew_front_rows(self._fronts[i], wn, turned, self.directions(i))
                 st.world_pos, st.world_nrm = wp, wn
                 if not moved.any() and n_moved == 0:
                     _count(counters, per[i], "rays_skipped_static", o.n_vertices * len(self.points))
