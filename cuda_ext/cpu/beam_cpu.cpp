@@ -262,9 +262,7 @@ uint32_t beam_occluded(const HostBvh& bvh, const float* tri, const int32_t* tri_
       const int64_t l = bvh.left(node);
       const float* bl = bvh.box(l);
       const float* br = bvh.box(l + 1);
-      const int kz = f.ray.kz;
-      const float hl = f.sign > 0.f ? bl[kz] : -bl[4 + kz], hr = f.sign > 0.f ? br[kz] : -br[4 + kz];
-      const int64_t first = hl > hr ? l : l + 1;
+      const int64_t first = box_near_depth(f, bl, bl + 4) > box_near_depth(f, br, br + 4) ? l : l + 1;
       stack[sp++] = {2 * l + 1 - first, m};  // the other child, popped second
       stack[sp++] = {first, m};
       continue;

@@ -16,6 +16,11 @@ struct FrameRange {
   float x0, x1, y0, y1, h0, h1;
 };
 
+// The near end of a box's depth range in the node's frame (the rays run towards greater keys).
+SDPRT_HD float box_near_depth(const SweepFrame& f, const float* lo, const float* hi) {
+  return f.sign > 0.f ? lo[f.ray.kz] : -hi[f.ray.kz];
+}
+
 SDPRT_HD FrameRange frame_range_of_box(const SweepFrame& f, const float* lo, const float* hi) {
   const int kx = f.ray.kx, ky = f.ray.ky, kz = f.ray.kz;
   const float ax0 = f.ray.sx * lo[kz], ax1 = f.ray.sx * hi[kz];
@@ -25,7 +30,7 @@ SDPRT_HD FrameRange frame_range_of_box(const SweepFrame& f, const float* lo, con
   r.x1 = hi[kx] - min_(ax0, ax1);
   r.y0 = lo[ky] - max_(ay0, ay1);
   r.y1 = hi[ky] - min_(ay0, ay1);
-  r.h0 = f.sign > 0.f ? lo[kz] : -hi[kz];
+  r.h0 = box_near_depth(f, lo, hi);
   r.h1 = f.sign > 0.f ? hi[kz] : -lo[kz];
   return r;
 }
