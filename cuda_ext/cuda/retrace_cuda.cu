@@ -22,12 +22,22 @@ namespace sdprt {
 
 namespace {
 
-// rows at[i] of `row` elements each, from val, into out
-template <class T>
-__global__ void scatter_rows(const int64_t* at, const T* val, int64_t n, int row, T* out) {
+// rows at[i] of `row` elements each, from val, into out (a receiver array's changed rows, the
+// moved triangles' corners, the distance field's rewritten bricks)
+template <class I, class T>
+__global__ void scatter_rows(const I* at, const T* val, int64_t n, int row, T* out) {
   const int64_t i = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
   if (i >= n) return;
-  for (int q = 0; q < row; ++q) out[at[i] * row + q] = val[i * row + q];
+  for (int q = 0; q < row; ++q) out[(int64_t)at[i] * row + q] = val[i * row + q];
+}
+
+unsigned blocks_of(int64_t n, int b) { return (unsigned)((n + b - 1) / b); }
+
+template <class I, class T>
+void launch_scatter_rows(const I* at, const T* val, int64_t n, int row, T* out) {
+  if (n == 0) return;
+  void (*k)(const I*, const T*, int64_t, int, T*) = scatter_rows<I, T>;  // (a template's comma in a macro)
+  SDPRT_LAUNCH(k, blocks_of(n, 256), 256)(at, val, n, row, out);
 }
 
 // One array of a call site's receivers as the device holds it, with the host's copy of what it
@@ -74,7 +84,7 @@ struct Held {
     T* d_val = reinterpret_cast<T*>(stage.p + idx_bytes);  // idx_bytes is a multiple of 8
     check(cudaMemcpy(d_at, at.data(), idx_bytes, cudaMemcpyHostToDevice), "upload rows");
     check(cudaMemcpy(d_val, val.data(), val_bytes, cudaMemcpyHostToDevice), "upload rows");
-    SDPRT_LAUNCH(scatter_rows<T>, (unsigned)((m + 255) / 256), 256)(d_at, d_val, (int64_t)m, ROW, dev.p);
+    launch_scatter_rows(d_at, d_val, (int64_t)m, ROW, dev.p);
     check(cudaGetLastError(), "scatter rows");
     held = true;
     return idx_bytes + val_bytes;
@@ -150,19 +160,6 @@ __global__ void scatter_lists(const uint32_t* st, const uint32_t* ct, const uint
   for (uint32_t k = 0; k < ct[i]; ++k) pool[(size_t)st[i] + k] = val[from[i] + k];
 }
 
-__global__ void scatter_triangles(const int32_t* at, const float* val, int64_t n, float* tri) {
-  const int64_t i = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
-  if (i >= n) return;
-  for (int q = 0; q < 9; ++q) tri[9 * (int64_t)at[i] + q] = val[9 * i + q];
-}
-
-__global__ void scatter_bricks(const uint64_t* at, const uint8_t* val, int64_t n, uint8_t* field) {
-  const int64_t i = blockIdx.x * (int64_t)blockDim.x + threadIdx.x;
-  if (i >= n) return;
-  for (int q = 0; q < 64; ++q) field[64 * at[i] + q] = val[64 * i + q];
-}
-
-unsigned blocks_of(int64_t n, int b) { return (unsigned)((n + b - 1) / b); }
 
 void DeviceGridMirror::copy_pool(const GridArrays& a) {
   // room to grow by half before the next reallocation (an update's lists that outgrow their
@@ -226,7 +223,7 @@ void DeviceGridMirror::apply(const HostGrid& h, const GridArrays& a, const HostG
     DeviceBuffer<float> d_val;
     copy(d_at, c.tris, c.n_tris);
     copy(d_val, corners.data(), corners.size());
-    SDPRT_LAUNCH(scatter_triangles, blocks_of((int64_t)c.n_tris, B), B)(d_at.p, d_val.p, (int64_t)c.n_tris, tri.p);
+    launch_scatter_rows(d_at.p, d_val.p, (int64_t)c.n_tris, 9, tri.p);
   }
   // the distance field's bricks (4 x 4 x 4 cells, 64 bytes: field_index) that hold rewritten cells
   if (c.dist && a.dist) {
@@ -244,8 +241,7 @@ void DeviceGridMirror::apply(const HostGrid& h, const GridArrays& a, const HostG
       DeviceBuffer<uint8_t> d_val;
       copy(d_at, brick_at.data(), brick_at.size());
       copy(d_val, bytes.data(), bytes.size());
-      SDPRT_LAUNCH(scatter_bricks, blocks_of((int64_t)brick_at.size(), B), B)(d_at.p, d_val.p, (int64_t)brick_at.size(),
-                                                                              dist.p);
+      launch_scatter_rows(d_at.p, d_val.p, (int64_t)brick_at.size(), 64, dist.p);
     }
   }
   check(cudaGetLastError(), "mirror update");
