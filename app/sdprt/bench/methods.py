@@ -13,29 +13,50 @@ from .common import best_of
 
 def whole_bakes(mesh, t: int, repeat: int, log=print) -> dict:
     """cpu (grid build + trace), sweep (one 2D grid per node + its queries) and Embree (BVH build +
-    trace) on one mesh, best of `repeat`; the fraction of hemisphere bits on which they disagree."""
+    trace) on one mesh, in `repeat` rounds of one bake each, the peers taking turns within a round:
+    this machine's speed drifts from minute to minute, so a ratio is read within a round, where
+    the peers met the same spell, not between the bests of runs minutes apart. Returns the bests
+    (as the table shows them), the ratio in each round, and the fraction of hemisphere bits on which
+    sdprt and Embree disagree."""
     x, _ = designs.load(t)
-    (bits, st), cpu_s = best_of(lambda: trace_cpu(mesh.vertices, mesh.faces, mesh.normals, x, progress=False), repeat)
-    (sbits, sst), sweep_s = best_of(lambda: trace_sweep(mesh.vertices, mesh.faces, mesh.normals, x, progress=False), repeat)
+    ok, why = peers.embree_available()
+    rays = None
+    if ok:
+        rays, vi, ki = peers.hemisphere_rays(mesh.vertices, mesh.normals, x)
+    cpu_t, sweep_t, emb_t, emb_trace = [], [], [], []
+    bits = sbits = occ = st = sst = None
+    for _ in range(max(1, repeat)):
+        (bits, st), s = best_of(lambda: trace_cpu(mesh.vertices, mesh.faces, mesh.normals, x, progress=False), 1)
+        cpu_t.append(s)
+        (sbits, sst), s = best_of(lambda: trace_sweep(mesh.vertices, mesh.faces, mesh.normals, x, progress=False), 1)
+        sweep_t.append(s)
+        if ok:
+            occ, tr, first = peers.embree_occlusion(mesh.vertices, mesh.faces, rays, repeat=1)
+            emb_t.append(first)  # first = scene + BVH build + one trace
+            emb_trace.append(tr)
+    cpu_s, sweep_s = min(cpu_t), min(sweep_t)
     row = {"mesh": mesh.name, "vertices": mesh.n_vertices, "faces": mesh.n_faces, "t": t, "N": len(x),
            "rays": int(st["rays_traced"]), "cpu_s": cpu_s, "cpu_build_s": st["seconds_build"],
            "cpu_mrays_s": st["rays_traced"] / cpu_s / 1e6, "sweep_s": sweep_s,
-           "sweep_mrays_s": sst["rays_traced"] / sweep_s / 1e6, "sweep_equals_cpu": bool(np.array_equal(sbits, bits))}
-    ok, why = peers.embree_available()
+           "sweep_mrays_s": sst["rays_traced"] / sweep_s / 1e6, "sweep_equals_cpu": bool(np.array_equal(sbits, bits)),
+           "rounds": len(cpu_t), "cpu_round_s": cpu_t, "sweep_round_s": sweep_t}
     if ok:
-        rays, vi, ki = peers.hemisphere_rays(mesh.vertices, mesh.normals, x)
-        whole, trace = np.inf, np.inf
-        for _ in range(max(1, repeat)):
-            occ, tr, first = peers.embree_occlusion(mesh.vertices, mesh.faces, rays, repeat=1)
-            whole, trace = min(whole, first), min(trace, tr)  # first = scene + BVH build + one trace
+        whole, trace = min(emb_t), min(emb_trace)
         vis = unpack_bits(bits, len(x))[vi, ki]
+        round_ratio = [c / e for c, e in zip(cpu_t, emb_t)]
+        round_sweep = [s / e for s, e in zip(sweep_t, emb_t)]
         row.update(embree_s=whole, embree_trace_s=trace, embree_build_s=max(0.0, whole - trace),
                    embree_mrays_s=len(rays) / whole / 1e6, ratio=cpu_s / whole, sweep_ratio=sweep_s / whole,
+                   embree_round_s=emb_t, round_ratio=round_ratio, round_sweep_ratio=round_sweep,
+                   round_ratio_median=float(np.median(round_ratio)),
+                   round_sweep_ratio_median=float(np.median(round_sweep)),
                    bit_disagreement=float(np.mean(vis == occ)), embree_rays=len(rays))
     else:
         row["embree"] = why
     log(f"  whole bake {mesh.name}: cpu {cpu_s * 1e3:.0f} ms, sweep {sweep_s * 1e3:.0f} ms" +
-        (f", Embree {row['embree_s'] * 1e3:.0f} ms, disagreement {row['bit_disagreement']:.4%}" if ok else f" ({why})"))
+        (f", Embree {row['embree_s'] * 1e3:.0f} ms, sweep / Embree by round "
+         + ", ".join(f"{r:.2f}" for r in row["round_sweep_ratio"])
+         + f", disagreement {row['bit_disagreement']:.4%}" if ok else f" ({why})"))
     return row
 
 

@@ -21,13 +21,13 @@ SECTIONS = ("accuracy", "methods", "embree", "scaling", "skip", "incremental")
 
 QUICK = dict(acc={"spot": dict(ts=(5, 9, 15, 21, 31, 45, 60), seeds=(0, 1, 2), radiance=True),
                   "stanford-bunny": dict(ts=(9, 21), seeds=(0,), radiance=False)},
-             whole=("spot", "stanford-bunny", "buddha-100k"), whole_repeat=3,
+             whole=("spot", "stanford-bunny", "buddha-100k"), whole_repeat=5,
              side=("spot",), brute_subset=200, gl_res=(32, 64, 128), gl_subset=400,
              faces_subdiv=(1,), face_receivers=3000, skip_frames=3, skip_seconds=40.0,
              incremental=("stanford-bunny",))
 FULL = dict(acc={m: dict(ts=(3, 5, 7, 9, 11, 15, 21, 25, 31, 37, 45, 51, 60), seeds=(0, 1, 2, 3, 4),
                          radiance=m != "buddha-100k") for m in ("spot", "stanford-bunny", "buddha-100k")},
-            whole=("spot", "stanford-bunny", "buddha-100k"), whole_repeat=3,
+            whole=("spot", "stanford-bunny", "buddha-100k"), whole_repeat=7,
             side=("spot", "stanford-bunny"), brute_subset=300, gl_res=(32, 64, 128, 256), gl_subset=None,
             faces_subdiv=(1, 2), face_receivers=5000, skip_frames=20, skip_seconds=300.0,
             incremental=("stanford-bunny", "buddha-100k"))
@@ -274,6 +274,14 @@ def accuracy_conclusions(a) -> list[str]:
     return out
 
 
+def _by_round(r: dict, key: str) -> str:
+    """A row's ratio in each round: the median, then the range ("" without Embree)."""
+    v = r.get(key)
+    if not v:
+        return ""
+    return f"{float(np.median(v)):.2f} ({min(v):.2f}-{max(v):.2f})"
+
+
 def methods_section(res) -> list[str]:
     L = ["## Methods side by side (same rays)", "",
          f"Hemisphere rays of the t = 21 design (N = {res['whole'][0]['N'] if res['whole'] else 243}) at every vertex, unbounded. Embree (Open3D "
@@ -290,24 +298,30 @@ def methods_section(res) -> list[str]:
                          _f(r.get("embree_s", 0) * 1e3 if "embree_s" in r else None, "{:.0f}"),
                          _f(r.get("embree_build_s", 0) * 1e3 if "embree_s" in r else None, "{:.0f}"),
                          _f(r.get("embree_mrays_s"), "{:.2f}"), _f(r.get("ratio"), "{:.2f}"),
-                         _f(r.get("sweep_ratio"), "{:.2f}"),
+                         _f(r.get("sweep_ratio"), "{:.2f}"), _by_round(r, "round_ratio"),
+                         _by_round(r, "round_sweep_ratio"),
                          _f(r.get("bit_disagreement"), "{:.4%}") or r.get("embree", ""),
                          "yes" if r.get("sweep_equals_cpu") else "**no**"])
-        L.append("Whole bakes, best of the repeats: cpu = grid build + trace; sweep = a 2D grid per design node "
-                 "+ its queries (same bits as cpu and brute); Embree = scene + BVH build + trace.")
+        L.append("Whole bakes, best of the rounds: cpu = grid build + trace; sweep = a 2D grid per design node "
+                 "+ its queries (same bits as cpu and brute); Embree = scene + BVH build + trace. In each round "
+                 "the three bake once, one after the other; \"by round\" is the ratio within each round (median, "
+                 "then the range), the peers having met the same spell of this machine's drifting speed.")
         L.append("")
         L.append(_table(["mesh", "V", "F", "rays", "cpu ms", "cpu build ms", "cpu Mrays/s", "sweep ms",
                          "sweep Mrays/s", "Embree ms", "Embree build ms", "Embree Mrays/s", "cpu / Embree",
-                         "sweep / Embree", "bits differ (cpu vs Embree)", "sweep bits == cpu"], rows))
+                         "sweep / Embree", "cpu / Embree by round", "sweep / Embree by round",
+                         "bits differ (cpu vs Embree)", "sweep bits == cpu"], rows))
         L.append("")
         for key, who in (("ratio", "cpu"), ("sweep_ratio", "sweep")):
             ratios = [r[key] for r in res["whole"] if key in r]
             if not ratios:
                 continue
-            L.append(f"- {who} against Embree on whole bakes: time ratio {min(ratios):.2f} to {max(ratios):.2f} "
+            med = [r.get(f"round_{key}_median", r[key]) for r in res["whole"] if key in r]
+            L.append(f"- {who} against Embree on whole bakes: best against best {min(ratios):.2f} to {max(ratios):.2f}, "
+                     f"the median round {min(med):.2f} to {max(med):.2f} "
                      f"(< 1 means {who} is faster; the goal of issue 3, 1.5x faster than Embree, is a ratio <= 0.67): "
-                     + ("met on every mesh." if max(ratios) <= 1 / 1.5 else "**not met** on "
-                        + ", ".join(r["mesh"] for r in res["whole"] if r.get(key, 0) > 1 / 1.5) + "."))
+                     + ("met on every mesh." if max(med) <= 1 / 1.5 else "by the median round **not met** on "
+                        + ", ".join(r["mesh"] for r in res["whole"] if r.get(f"round_{key}_median", r.get(key, 0)) > 1 / 1.5) + "."))
         if any("ratio" in r for r in res["whole"]):
             L.append("")
         else:
