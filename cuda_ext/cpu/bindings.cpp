@@ -515,6 +515,8 @@ NB_MODULE(_core, m) {
 #if defined(SDPRT_CUDA_EMU)
   m.def("cuda_emu_checks", []() { return cuda_emu_checks(); },
         "The emulated device's own checks: (scenario, what it said) for each misuse it must refuse.");
+  m.def("cuda_emu_arrival", [](int blocks, int threads) { return cuda_emu_arrival(blocks, threads); }, "blocks"_a,
+        "threads"_a, "The lanes' global indices in the order the emulated device ran them (SDPRT_EMU_SCHEDULE).");
   m.def("cuda_emu_fault", [](int kind) { cuda_emu_fault(kind); }, "kind"_a,
         "Faults on purpose (the process dies): 0 the host reads device memory, 1 a kernel reads past an allocation.");
 #endif

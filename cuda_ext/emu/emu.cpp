@@ -217,10 +217,54 @@ void wait_here(State st) {
   switch_to(l.ctx, s.main);
 }
 
-// Runs one block: every lane until it waits or ends, then the syncs whose lanes have all come.
-void run_block(Scheduler& s, size_t n, unsigned warps) {
+// The order in which blocks run and a block's lanes are resumed. A GPU promises none, so a kernel
+// whose results depend on it (a missing sync, a last writer that wins, an output placed by an
+// atomic counter and read as if sorted) is wrong there; SDPRT_EMU_SCHEDULE runs the same launches
+// in another order, for the tests to compare: "forward" (the default), "reverse", "shuffle:SEED".
+struct Schedule {
+  enum Kind { Forward, Reverse, Shuffle } kind = Forward;
+  uint64_t seed = 0;
+};
+
+Schedule schedule_now() {
+  Schedule s;
+  const char* e = std::getenv("SDPRT_EMU_SCHEDULE");
+  if (!e || !*e || std::strcmp(e, "forward") == 0) return s;
+  if (std::strcmp(e, "reverse") == 0) {
+    s.kind = Schedule::Reverse;
+  } else if (std::strncmp(e, "shuffle:", 8) == 0) {
+    s.kind = Schedule::Shuffle;
+    s.seed = std::strtoull(e + 8, nullptr, 10);
+  } else {
+    fail(cudaErrorInvalidValue, std::string("SDPRT_EMU_SCHEDULE must be forward, reverse or shuffle:SEED, not '") + e +
+                                    "'");
+  }
+  return s;
+}
+
+uint64_t splitmix64(uint64_t& x) {
+  uint64_t z = (x += 0x9E3779B97F4A7C15ull);
+  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+  return z ^ (z >> 31);
+}
+
+// 0 .. n-1 in the schedule's order (a Fisher-Yates shuffle from `salt` for Shuffle)
+void schedule_order(const Schedule& sc, uint64_t salt, std::vector<uint64_t>& out, uint64_t n) {
+  out.resize(n);
+  for (uint64_t i = 0; i < n; ++i) out[i] = sc.kind == Schedule::Reverse ? n - 1 - i : i;
+  if (sc.kind == Schedule::Shuffle) {
+    uint64_t x = sc.seed * 0x100000001B3ull ^ salt;
+    for (uint64_t i = n; i > 1; --i) std::swap(out[i - 1], out[splitmix64(x) % i]);
+  }
+}
+
+// Runs one block: every lane until it waits or ends (in `order`), then the syncs whose lanes have
+// all come.
+void run_block(Scheduler& s, size_t n, unsigned warps, const std::vector<uint64_t>& order) {
   for (;;) {
-    for (size_t i = 0; i < n && !s.aborted; ++i) {
+    for (size_t q = 0; q < n && !s.aborted; ++q) {
+      const size_t i = (size_t)order[q];
       Lane& l = s.lanes[i];
       if (l.state != State::Ready) continue;
       s.now = (int)i;
@@ -320,6 +364,10 @@ void run_grid(dim3 grid, dim3 block, const std::function<void()>& body) {
                                             " blocks of " + std::to_string(nt) + " threads)");
     return;
   }
+  const Schedule sc = schedule_now();
+  if (g_error) return;
+  std::vector<uint64_t> blocks, lanes;
+  schedule_order(sc, 0, blocks, nb);
   Scheduler s;
   Scheduler* prev = t_sched;
   t_sched = &s;
@@ -328,21 +376,23 @@ void run_grid(dim3 grid, dim3 block, const std::function<void()>& body) {
   ++g_open;
   if (g_open == 1) protect_all(PROT_READ | PROT_WRITE);
   const unsigned warps = (unsigned)((nt + 31) / 32);
-  for (unsigned bz = 0; bz < grid.z && !s.aborted; ++bz)
-    for (unsigned by = 0; by < grid.y && !s.aborted; ++by)
-      for (unsigned bx = 0; bx < grid.x && !s.aborted; ++bx) {
-        for (uint64_t i = 0; i < nt; ++i) {
-          Lane& l = s.lanes[i];
-          l.idx.thread = uint3{(unsigned)(i % block.x), (unsigned)(i / block.x % block.y),
-                               (unsigned)(i / ((uint64_t)block.x * block.y))};
-          l.idx.block = uint3{bx, by, bz};
-          l.idx.block_dim = block;
-          l.idx.grid_dim = grid;
-          l.state = State::Ready;
-          make_context(l.ctx, s.stacks[i] + page(), kStack, lane_entry);
-        }
-        run_block(s, (size_t)nt, warps);
-      }
+  for (uint64_t q = 0; q < nb && !s.aborted; ++q) {
+    const uint64_t b = blocks[q];
+    const unsigned bx = (unsigned)(b % grid.x), by = (unsigned)(b / grid.x % grid.y),
+                   bz = (unsigned)(b / ((uint64_t)grid.x * grid.y));
+    for (uint64_t i = 0; i < nt; ++i) {
+      Lane& l = s.lanes[i];
+      l.idx.thread = uint3{(unsigned)(i % block.x), (unsigned)(i / block.x % block.y),
+                           (unsigned)(i / ((uint64_t)block.x * block.y))};
+      l.idx.block = uint3{bx, by, bz};
+      l.idx.block_dim = block;
+      l.idx.grid_dim = grid;
+      l.state = State::Ready;
+      make_context(l.ctx, s.stacks[i] + page(), kStack, lane_entry);
+    }
+    schedule_order(sc, b + 1, lanes, nt);
+    run_block(s, (size_t)nt, warps, lanes);
+  }
   if (--g_open == 0) protect_all(PROT_NONE);
   t_sched = prev;
 }

@@ -5,6 +5,8 @@
 #include <cuda_runtime.h>
 
 #include <cstdint>
+#include <stdexcept>
+#include <string>
 #include <vector>
 
 #include "../cuda/device.cuh"
@@ -42,6 +44,12 @@ __global__ void split_syncs(int* out) {
 __global__ void read_past_end(const float* p, int n, float* out) { out[0] = p[n]; }
 
 __global__ void read_view(GridView g, float* out) { out[0] = g.tri ? g.tri[0] : 0.f; }
+
+// each lane writes its global index where an atomic counter says: the order in which they ran
+__global__ void arrival(unsigned* counter, unsigned* out) {
+  const unsigned slot = atomicAdd(counter, 1u);
+  out[slot] = blockIdx.x * blockDim.x + threadIdx.x;
+}
 
 std::string last() {
   const cudaError_t e = cudaGetLastError();
@@ -134,6 +142,23 @@ std::vector<std::pair<std::string, std::string>> cuda_emu_checks() {
     r.emplace_back("32-bit scan wraps", ok);
   }
   return r;
+}
+
+std::vector<uint32_t> cuda_emu_arrival(int blocks, int threads) {
+  const size_t n = (size_t)blocks * (size_t)threads;
+  DeviceBuffer<unsigned> counter(1), out(n);
+  const unsigned zero = 0;
+  counter.upload(&zero, 1);
+  SDPRT_LAUNCH(arrival, blocks, threads)(counter.p, out.p);
+  std::vector<uint32_t> host(n);
+  const cudaError_t e = cudaGetLastError();
+  if (e != cudaSuccess) {
+    const std::string why = cudaGetErrorString(e);
+    sdprt_emu::reset_for_checks();
+    throw std::runtime_error("emulated device: " + why);
+  }
+  cudaMemcpy(host.data(), out.p, n * sizeof(unsigned), cudaMemcpyDeviceToHost);
+  return host;
 }
 
 void cuda_emu_fault(int kind) {

@@ -1,5 +1,6 @@
 // The emulated device's own checks (tests/test_cuda_emu.py): that it catches what it promises to.
 #pragma once
+#include <cstdint>
 #include <string>
 #include <utility>
 #include <vector>
@@ -10,6 +11,9 @@ namespace sdprt {
 // shared-memory results of a well-formed kernel, "ok" or what was wrong; clears the sticky error
 // after each.
 std::vector<std::pair<std::string, std::string>> cuda_emu_checks();
+// The global index of each lane of a launch of blocks x threads, in the order the lanes ran (an
+// atomic counter's): what SDPRT_EMU_SCHEDULE changes. Throws with the device's error.
+std::vector<uint32_t> cuda_emu_arrival(int blocks, int threads);
 // Faults on purpose (the process dies): 0 the host reads device memory, 1 a kernel reads one
 // element past the end of an allocation.
 void cuda_emu_fault(int kind);

@@ -20,6 +20,11 @@
 // - copies check that their pointers lie where their kind says (cudaMemcpyHostToDevice: the
 //   destination inside one device allocation, the source outside any), with the byte count inside
 //   the allocation; the library calls check their device ranges the same way;
+// - the order of blocks and of a block's lanes between syncs, which a GPU does not promise, is set
+//   by SDPRT_EMU_SCHEDULE (forward, reverse, shuffle:SEED), so that the tests can check that no
+//   result depends on it (a missing sync between warps, a read of shared memory another block left,
+//   an atomic counter's order read as if sorted). It cannot show a lost update between a read and
+//   a write of one lane: lanes switch only at syncs;
 // - a failed launch or call leaves a sticky error that every later call returns, as a device
 //   context does after a fault (the host code's check() then throws with its message);
 // - launch shapes: no empty grid, at most 1024 threads a block;
