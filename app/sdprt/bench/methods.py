@@ -20,11 +20,9 @@ def whole_bakes(mesh, t: int, repeat: int, log=print) -> dict:
     sdprt and Embree disagree."""
     x, _ = designs.load(t)
     ok, why = peers.embree_available()
-    rays = None
     if ok:
         rays, vi, ki = peers.hemisphere_rays(mesh.vertices, mesh.normals, x)
     cpu_t, sweep_t, emb_t, emb_trace = [], [], [], []
-    bits = sbits = occ = st = sst = None
     for _ in range(max(1, repeat)):
         (bits, st), s = best_of(lambda: trace_cpu(mesh.vertices, mesh.faces, mesh.normals, x, progress=False), 1)
         cpu_t.append(s)
