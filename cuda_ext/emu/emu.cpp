@@ -366,8 +366,9 @@ void run_grid(dim3 grid, dim3 block, const std::function<void()>& body) {
   }
   const Schedule sc = schedule_now();
   if (g_error) return;
+  // forward and reverse by arithmetic (a grid may have billions of blocks); a shuffle by a list
   std::vector<uint64_t> blocks, lanes;
-  schedule_order(sc, 0, blocks, nb);
+  if (sc.kind == Schedule::Shuffle) schedule_order(sc, 0, blocks, nb);
   Scheduler s;
   Scheduler* prev = t_sched;
   t_sched = &s;
@@ -377,7 +378,7 @@ void run_grid(dim3 grid, dim3 block, const std::function<void()>& body) {
   if (g_open == 1) protect_all(PROT_READ | PROT_WRITE);
   const unsigned warps = (unsigned)((nt + 31) / 32);
   for (uint64_t q = 0; q < nb && !s.aborted; ++q) {
-    const uint64_t b = blocks[q];
+    const uint64_t b = sc.kind == Schedule::Forward ? q : sc.kind == Schedule::Reverse ? nb - 1 - q : blocks[q];
     const unsigned bx = (unsigned)(b % grid.x), by = (unsigned)(b / grid.x % grid.y),
                    bz = (unsigned)(b / ((uint64_t)grid.x * grid.y));
     for (uint64_t i = 0; i < nt; ++i) {
