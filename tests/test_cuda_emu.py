@@ -28,6 +28,7 @@ EXPECTED = {
     "scan past the end of an allocation": "260 bytes that are not inside one device allocation",
     "well-formed ballot, __syncwarp, __syncthreads and shared memory": "ok",
     "32-bit scan wraps": "ok",
+    "a block reads shared memory before writing it": "ok",
 }
 
 

@@ -198,6 +198,23 @@ struct Scheduler {
 };
 
 thread_local Scheduler* t_sched = nullptr;
+
+}  // namespace
+}  // namespace sdprt_emu
+
+// the bounds of the section that holds every kernel's __shared__ arrays (cuda_runtime.h), from the
+// linker; weak, so that a build whose kernels have none still links
+extern "C" __attribute__((weak)) char __start_sdprt_emu_shared[];
+extern "C" __attribute__((weak)) char __stop_sdprt_emu_shared[];
+
+namespace sdprt_emu {
+namespace {
+
+// Shared memory at the start of a block: garbage, as device memory is at cudaMalloc (0xA5 bytes).
+void poison_shared() {
+  const uintptr_t a = (uintptr_t)__start_sdprt_emu_shared, b = (uintptr_t)__stop_sdprt_emu_shared;
+  if (a && b > a) memset(__start_sdprt_emu_shared, 0xA5, (size_t)(b - a));
+}
 LaneIndex g_host_index{};  // what threadIdx reads outside a launch
 
 [[noreturn]] void lane_entry() {
@@ -392,6 +409,7 @@ void run_grid(dim3 grid, dim3 block, const std::function<void()>& body) {
       make_context(l.ctx, s.stacks[i] + page(), kStack, lane_entry);
     }
     schedule_order(sc, b + 1, lanes, nt);
+    poison_shared();
     run_block(s, (size_t)nt, warps, lanes);
   }
   if (--g_open == 0) protect_all(PROT_NONE);

@@ -35,6 +35,14 @@ __global__ void votes_and_shared(unsigned* out) {
   out[i] = b ^ (unsigned)s[(i + 32) % 64];
 }
 
+// a block that reads its shared memory before writing it: on a GPU, whatever was there
+__global__ void read_shared_first(unsigned* out) {
+  __shared__ unsigned s[1];
+  out[blockIdx.x] = s[0];
+  __syncthreads();
+  s[0] = blockIdx.x + 1;
+}
+
 __global__ void split_syncs(int* out) {
   if (threadIdx.x < 16) __syncthreads();
   else __syncwarp();
@@ -125,6 +133,19 @@ std::vector<std::pair<std::string, std::string>> cuda_emu_checks() {
     }
     sdprt_emu::reset_for_checks();
     r.emplace_back("well-formed ballot, __syncwarp, __syncthreads and shared memory", ok);
+  }
+  {
+    // no block reads what the block before it left in shared memory: every one reads garbage
+    SDPRT_LAUNCH(read_shared_first, 3, 1)(d.p);
+    std::string ok = last();
+    if (ok == "no error") {
+      cudaMemcpy(host.data(), d.p, 3 * sizeof(unsigned), cudaMemcpyDeviceToHost);
+      ok = "ok";
+      for (int b = 0; b < 3; ++b)
+        if (host[b] != 0xA5A5A5A5u) ok = "block " + std::to_string(b) + " read " + std::to_string(host[b]);
+    }
+    sdprt_emu::reset_for_checks();
+    r.emplace_back("a block reads shared memory before writing it", ok);
   }
   {
     // the scan's sums wrap in their type, as the device's do

@@ -12,8 +12,10 @@
 #define __device__
 #define __host__
 #define __forceinline__ inline
-// one block runs at a time, so a block's shared memory can be one static array
-#define __shared__ static
+// one block runs at a time, so a block's shared memory can be one static array; all of them lie in
+// one section, which the emulated device fills with garbage before each block (a GPU's shared
+// memory holds whatever was there, not what the block before left)
+#define __shared__ static __attribute__((section("sdprt_emu_shared")))
 #define threadIdx (::sdprt_emu::current().thread)
 #define blockIdx (::sdprt_emu::current().block)
 #define blockDim (::sdprt_emu::current().block_dim)

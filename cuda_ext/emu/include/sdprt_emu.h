@@ -25,6 +25,8 @@
 //   result depends on it (a missing sync between warps, a read of shared memory another block left,
 //   an atomic counter's order read as if sorted). It cannot show a lost update between a read and
 //   a write of one lane: lanes switch only at syncs;
+// - shared memory holds garbage (0xA5 bytes) when a block starts, as device memory does when it is
+//   allocated: a block that reads what it did not write gets garbage, not the last block's values;
 // - a failed launch or call leaves a sticky error that every later call returns, as a device
 //   context does after a fault (the host code's check() then throws with its message);
 // - launch shapes: no empty grid, at most 1024 threads a block;
