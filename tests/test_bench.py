@@ -3,6 +3,7 @@
 import numpy as np
 import trimesh
 
+from sdprt import designs
 from sdprt import mesh as M
 from sdprt.bench import methods, peers, report
 from sdprt.visibility import trace_cpu, unpack_bits
@@ -21,20 +22,18 @@ def test_whole_bakes_pair_the_peers_round_by_round(monkeypatch):
     m = M.from_arrays(v, f, name="sphere-on-slab")
     times = iter([0.010, 0.020, 0.040])  # Embree's whole time in rounds 1, 2, 3
     calls = []
+    xs, _ = designs.load(5)
+    bits, _ = trace_cpu(m.vertices, m.faces, m.normals, xs, progress=False)
+    front = (m.normals @ xs.T) > 0
+    vi, ki = np.nonzero(front)
+    occluded = ~unpack_bits(bits, len(xs)).astype(bool)[vi, ki]
 
     def fake_occlusion(vertices, faces, rays, tfar=np.inf, threads=None, repeat=3):
-        calls.append(len(rays))
-        x = rays[:, 3:]
         # the rays come in (vertex, node) order of the front hemisphere: answer with cpu's bits
-        from sdprt import designs
-        xs, _ = designs.load(5)
-        bits, _ = trace_cpu(m.vertices, m.faces, m.normals, xs, progress=False)
-        vis = unpack_bits(bits, len(xs)).astype(bool)
-        front = (m.normals @ xs.T) > 0
-        vi, ki = np.nonzero(front)
-        assert np.allclose(x, xs[ki], atol=1e-6)
+        calls.append(len(rays))
+        assert np.allclose(rays[:, 3:], xs[ki], atol=1e-6)
         w = next(times)
-        return ~vis[vi, ki], w / 2, w
+        return occluded, w / 2, w
 
     monkeypatch.setattr(peers, "embree_available", lambda: (True, ""))
     monkeypatch.setattr(peers, "embree_occlusion", fake_occlusion)

@@ -319,7 +319,8 @@ class DynamicScene:
         """Object i's hemisphere words in its own frame (its local normals and the nodes), for
         its self-visibility's retrace: kept between steps, the rows of the receivers that moved
         made anew. A step would otherwise compute every receiver's words again, most of them only
-        to count the rays it skips (the bunny: ~40M instructions a step)."""
+        to count the rays it skips (with the world-frame words kept too, ~5% of a bunny bulge
+        step's instructions, BENCHMARKS)."""
         if self.backend == "cuda":
             return None
         if self._self_fronts[i] is None:

@@ -260,9 +260,9 @@ uint32_t beam_occluded(const HostBvh& bvh, const float* tri, const int32_t* tri_
       // blocked ray then leaves the beam sooner (the bunny's bulge: 6% fewer triangle tests);
       // the order cannot change a bit (any hit), nor the leaves an open ray meets.
       const int64_t l = bvh.left(node);
-      const float* bl = bvh.box(l);
-      const float* br = bvh.box(l + 1);
-      const int64_t first = box_near_depth(f, bl, bl + 4) > box_near_depth(f, br, br + 4) ? l : l + 1;
+      const float* b0 = bvh.box(l);
+      const float* b1 = bvh.box(l + 1);
+      const int64_t first = box_near_depth(f, b0, b0 + 4) > box_near_depth(f, b1, b1 + 4) ? l : l + 1;
       stack[sp++] = {2 * l + 1 - first, m};  // the other child, popped second
       stack[sp++] = {first, m};
       continue;
