@@ -512,6 +512,34 @@ def test_a_grid_update_moving_a_vertex_past_the_cell_keys_is_refused_and_changes
     assert np.array_equal(bits, fresh)
 
 
+def test_a_grid_update_that_stretches_triangles_over_too_many_cells_is_refused_at_once():
+    # two corners of a triangle flung 2^18 cells away along two axes (within the keys' reach)
+    # stretch it over 2^35 cells: refused from the triangles' areas before any cell is counted
+    # (counting them would take minutes), with the grid as it was
+    from sdprt import _core
+    from sdprt import visibility as V
+
+    from conftest import ball_over_slab
+
+    a, f, n, ball = ball_over_slab(2.0, 1.3)
+    x, _ = designs.load(5)
+    g = _core.Grid(a, f, None, 0.0, 1)
+    entries, cells = g.entries, g.occupied_cells
+    far = a.copy()
+    i, j, _ = (int(k) for k in f[np.flatnonzero(ball[f].all(axis=1))[3]])  # two corners of one ball triangle
+    far[i, 0] += np.float32(2.0 ** 18) * np.float32(g.cell_size)
+    far[j, 1] += np.float32(2.0 ** 18) * np.float32(g.cell_size)
+    with pytest.raises(ValueError, match=r"more than 2\^32 entries \(at least .* for the moved triangles\); choose a larger cell size"):
+        g.update(far, 2)
+    assert not g.broken and g.entries == entries and g.occupied_cells == cells
+    bits = np.zeros((len(a), V.words_per_vertex(len(x))), np.uint32)
+    fresh = np.zeros_like(bits)
+    _core.trace(g, a, n, x, bits, 0, len(a), np.inf, V.offset_scale(a), None, None, "grid", 1, None)
+    _core.trace(_core.Grid(a, f, None, 0.0, 1), a, n, x, fresh, 0, len(a), np.inf, V.offset_scale(a), None, None,
+                "grid", 1, None)
+    assert np.array_equal(bits, fresh)
+
+
 def test_a_grid_update_that_fails_part_way_refuses_every_later_use():
     # An update can still fail after it has begun to change the grid (an allocation: a vector's
     # reallocation, the table's rebuild), which would leave lists that no longer match the

@@ -317,6 +317,58 @@ def test_core_boundary_validates_without_python_front_end():
         _core.Grid(v, np.array([[0, 1, 2]], np.int32))
 
 
+def test_core_refuses_thread_counts_it_cannot_run_and_directions_that_are_not_unit(t21):
+    # libgomp aborts the whole process when it cannot make a team (threads = 10^6 asked it for
+    # ~480 GB), and a ray along a zero direction never leaves its cell (retrace_rule hung): every
+    # binding refuses both with an error that names them, as the Python front end refuses a
+    # negative cell size
+    from sdprt import _core
+
+    x, w = t21
+    m = trimesh.creation.icosphere(1)
+    v = np.asarray(m.vertices, np.float32)
+    f = np.asarray(m.faces, np.int32)
+    n = np.asarray(m.vertex_normals, np.float64)
+    R, W = len(v), V.words_per_vertex(len(x))
+    g = _core.Grid(v, f, None, 0.0, 1)
+    s = _core.Sweep(v, f, v, n, x, np.inf, 1e-4)
+    bits = np.zeros((R, W), np.uint32)
+    moved = np.zeros(R, np.uint8)
+    calls = {
+        "Grid": lambda t: _core.Grid(v, f, None, 0.0, t),
+        "Grid.update": lambda t: g.update(v, t),
+        "trace": lambda t: _core.trace(g, v, n, x, bits, 0, R, np.inf, 1e-4, None, None, "grid", t, None),
+        "retrace": lambda t: _core.retrace(g, v, n, x, bits, moved, 0, R, np.inf, 1e-4, None, None, t, None, None),
+        "retrace_rule": lambda t: _core.retrace_rule(g, v, n, x, bits, moved, 0, R, np.inf, 1e-4, None, None, None, t),
+        "front_words": lambda t: _core.front_words(n, x, t),
+        "Sweep": lambda t: _core.Sweep(v, f, v, n, x, np.inf, 1e-4, 0.0, None, t),
+        "Sweep.run": lambda t: s.run(0, len(x), t),
+        "Sweep.bits": lambda t: s.bits(bits, t),
+    }
+    for name, call in calls.items():
+        for bad in (-1, 10 ** 6):
+            with pytest.raises(ValueError, match=f"threads must be 0 \\(all cores\\) or 1..4096, got {bad}"):
+                call(bad)
+        call(2)  # and a sound count runs
+    zero = x.copy()
+    zero[5] = 0.0
+    for name, call in {
+        "trace": lambda d: _core.trace(g, v, n, d, bits, 0, R, np.inf, 1e-4, None, None, "grid", 1, None),
+        "retrace_rule": lambda d: _core.retrace_rule(g, v, n, d, bits, None, 0, R, np.inf, 1e-4, None, None, None, 1),
+        "Sweep": lambda d: _core.Sweep(v, f, v, n, d, np.inf, 1e-4),
+        "front_words": lambda d: _core.front_words(n, d, 1),
+    }.items():
+        with pytest.raises(ValueError, match=r"directions: row 5 is not a unit vector \(\|x\| = 0"):
+            call(zero)
+    for backend in ("cpu", "brute", "sweep"):
+        with pytest.raises(ValueError, match="cell_size must be finite and >= 0"):
+            V.bake(m.vertices, m.faces, None, x, w, backend=backend, cell_size=-1.0)
+    with pytest.raises(ValueError, match="cell_size must be finite and >= 0"):
+        _core.Grid(v, f, None, -1.0, 1)
+    with pytest.raises(ValueError, match="threads must be"):
+        V.bake(m.vertices, m.faces, None, x, w, threads=10 ** 6)
+
+
 @pytest.mark.parametrize("seed", [20, 21])
 def test_core_traces_origins_far_from_a_grid_of_tiny_cells(seed):
     # Through the core, which takes coordinates and the offset scale as given: a mesh 1e-21 across
@@ -388,7 +440,7 @@ def test_a_grid_update_past_the_memory_available_is_refused(monkeypatch):
     g = _core.Grid(small, f, None, 1 / 800, 2)
     before = g.entries
     monkeypatch.setenv("SDPRT_MEMORY_LIMIT", "1M")
-    with pytest.raises(ValueError, match=r"the cells of 2 moved triangles \(\d+ \(cell, triangle\) entries\) would "
+    with pytest.raises(ValueError, match=r"the cells of 2 moved triangles \((at least )?\d+ \(cell, triangle\) entries\) would "
                                          r"need about .* more than the 1.0 MB .*larger cell size"):
         g.update(big, 2)
     assert g.entries == before
@@ -499,10 +551,11 @@ def test_cuda_backend_refused_clearly_without_device(tmp_path):
     assert "cuda" in p.stderr and "cannot run" in p.stderr and "Traceback" not in p.stderr
 
 
-def _sat_cells(a, b, c, cell):
+def _sat_cells(a, b, c, cell, candidates=None):
     """The cells a triangle alone bins into, by the grid's own rule (grid.h: its box grown by
     kCellPad, then tri_box_overlap on every cell of it), in float32 as the core computes it, cell by
-    cell over the whole box: the count an independent walk gives."""
+    cell over the whole box, or over `candidates` (integer cells, a superset of those it overlaps):
+    the count an independent walk gives."""
     f = np.float32
     a, b, c = (np.asarray(p, f) for p in (a, b, c))
     cell = f(cell)
@@ -513,8 +566,12 @@ def _sat_cells(a, b, c, cell):
     hi = np.floor((np.maximum(np.maximum(a, b), c) + pad - origin) * inv).astype(int)
     if (lo == hi).all():
         return 1
-    grids = np.meshgrid(*[np.arange(lo[i], hi[i] + 1) for i in range(3)], indexing="ij")
-    centre = np.stack([origin[i] + (g.ravel().astype(f) + f(0.5)) * cell for i, g in enumerate(grids)], axis=1)
+    if candidates is None:
+        grids = [g.ravel() for g in np.meshgrid(*[np.arange(lo[i], hi[i] + 1) for i in range(3)], indexing="ij")]
+    else:
+        inside = ((candidates >= lo) & (candidates <= hi)).all(1)
+        grids = list(candidates[inside].T)
+    centre = np.stack([origin[i] + (g.astype(f) + f(0.5)) * cell for i, g in enumerate(grids)], axis=1)
     h = cell * f(0.5 + 1.0 / 64.0)
     v0, v1, v2 = a - centre, b - centre, c - centre
     ok = np.ones(len(centre), bool)
@@ -559,6 +616,30 @@ def test_long_slanted_triangles_bin_into_every_cell_they_overlap(seed):
     x, _ = designs.load(9)
     a, b, _, _ = bake_both(v, f, n, x, cell_size=0.1)
     assert np.array_equal(a, b) and 0 < np.unpackbits(a.view(np.uint8)).sum() < a.size * 32
+
+
+def test_a_sliver_across_a_vast_box_bins_layer_by_layer():
+    # a thin triangle from one corner of a box of 2^14 cells a side to the other: its box holds 2^42
+    # cells in 2^28 rows, which for_each_cell walked row by row (41 s for this one triangle on the
+    # development VM); it now walks each layer only over the rows the triangle reaches there (0.09 s).
+    # The cells must still be those of the grid's rule, counted independently over the cells
+    # within two of the sliver's points
+    from sdprt import _core
+
+    cell = 1.0 / 4096
+    L = 4.0  # 2^14 cells
+    a = np.zeros(3, np.float32)
+    b = np.array([L, 0.9 * L, 0.8 * L], np.float32)
+    c = b + np.float32(cell) * np.array([0.2, -0.3, 0.1], np.float32)
+    tri = np.stack([a, b, c]).astype(np.float32)
+    g = _core.Grid(tri, np.array([[0, 1, 2]], np.int32), None, cell, 1)
+    assert g.cell_size == np.float32(cell)
+    t = np.linspace(0.0, 1.0, 4 * 2 ** 14)[:, None]
+    pts = np.concatenate([a + t * (b - a), a + t * (c - a)])
+    base = np.unique(np.floor(pts / cell).astype(np.int64), axis=0)
+    near = np.unique((base[:, None, :] + np.stack(np.meshgrid(*[np.arange(-2, 3)] * 3, indexing="ij"), -1).reshape(1, -1, 3)).reshape(-1, 3), axis=0)
+    expect = _sat_cells(a, b, c, g.cell_size, near)
+    assert g.entries == g.occupied_cells == expect > 3 * 2 ** 14
 
 
 def test_tracer_inputs_are_unit_exponent_and_device_coordinates():

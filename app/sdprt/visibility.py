@@ -159,6 +159,9 @@ def unit_float32(vertices, center, e: int) -> np.ndarray:
 def tracer_inputs(vertices, cell_size=0.0, max_distance=math.inf) -> tuple[np.ndarray, float, float, int]:
     """What every tracer (cpu, brute, cuda) is given: float32 geometry about its centre, scaled by
     a power of two (2^-e) to unit size, and the cell size and max_distance in those units; and e."""
+    cell_size = float(cell_size)
+    if not (math.isfinite(cell_size) and cell_size >= 0):
+        raise ValueError(f"cell_size must be finite and >= 0 (0: chosen from the mesh), got {cell_size}")
     v = np.asarray(vertices, dtype=np.float64)
     center = box_center(v)
     e2 = unit_exponent(v, center)

@@ -1,4 +1,5 @@
 #include "beam_cpu.h"
+#include "threads_cpu.h"
 
 #include <omp.h>
 
@@ -111,7 +112,7 @@ void HostBvh::build(const float* tri, int64_t n_faces, const int32_t* tri_object
     built_cost_ = 0.0;
     return;
   }
-  const int nt = threads > 0 ? threads : omp_get_max_threads();
+  const int nt = thread_count(threads);
   // per triangle its box and centroid
   std::vector<float> tb(6 * (size_t)n_faces), cen(3 * (size_t)n_faces);
 #pragma omp parallel for num_threads(nt) schedule(static)

@@ -24,6 +24,7 @@
 #include "normals_cpu.h"
 #include "order_cpu.h"
 #include "sweep_cpu.h"
+#include "threads_cpu.h"
 #include "retrace_rule_cpu.h"
 #include "trace_cpu.h"
 
@@ -61,6 +62,23 @@ void require_finite(const T* p, size_t n, const char* what, size_t row = 3) {
     if (!std::isfinite((double)p[i]))
       throw std::invalid_argument(std::string(what) + " has a non-finite value (NaN or inf) at row " +
                                   std::to_string(i / row));
+}
+
+// 0 (OpenMP's default) or a count of threads (threads_cpu.h says why there is a ceiling).
+void require_threads(int threads) {
+  if (threads < 0 || threads > kMaxThreads)
+    throw std::invalid_argument("threads must be 0 (all cores) or 1.." + std::to_string(kMaxThreads) + ", got " +
+                                std::to_string(threads));
+}
+
+// The nodes are unit vectors (a ray along a zero direction would never leave its cell).
+void require_unit_rows(const double* d, size_t rows, const char* what) {
+  for (size_t i = 0; i < rows; ++i) {
+    const double n = std::sqrt(d[3 * i] * d[3 * i] + d[3 * i + 1] * d[3 * i + 1] + d[3 * i + 2] * d[3 * i + 2]);
+    if (!(std::fabs(n - 1.0) <= 1e-6))
+      throw std::invalid_argument(std::string(what) + ": row " + std::to_string(i) + " is not a unit vector (|x| = " +
+                                  std::to_string(n) + ")");
+  }
 }
 
 void require_faces(const In<int32_t, 3>& faces, int64_t nv) {
@@ -103,6 +121,7 @@ Receivers check_receivers(const In<float, 3>& pos, const In<double, 3>& nrm, con
   require_finite(pos.data(), pos.size(), "receiver positions");
   require_finite(nrm.data(), nrm.size(), "receiver normals");
   require_finite(dirs.data(), dirs.size(), "directions");
+  require_unit_rows(dirs.data(), dirs.shape(0), "directions");
   if (!(tmax > 0)) throw std::invalid_argument("max_distance must be positive");
   if (!(scale > 0) || !std::isfinite(scale)) throw std::invalid_argument("offset scale must be positive and finite");
   in.pos = pos.data();
@@ -161,11 +180,13 @@ NB_MODULE(_core, m) {
       .def("__init__",
            [](HostGrid* self, In<float, 3> vertices, In<int32_t, 3> faces,
               std::optional<In1<int32_t>> objects, float cell_size, int threads) {
+             require_threads(threads);
              const int64_t nv = (int64_t)vertices.shape(0), nf = (int64_t)faces.shape(0);
              require_mesh(vertices, faces);
              const int32_t* f = faces.data();
              if (objects && (int64_t)objects->shape(0) != nf) throw std::invalid_argument("objects: expected one per face");
-             if (!std::isfinite(cell_size)) throw std::invalid_argument("cell_size must be finite");
+             if (!std::isfinite(cell_size) || cell_size < 0)
+               throw std::invalid_argument("cell_size must be finite and >= 0 (0: chosen from the mesh)");
              new (self) HostGrid();
              nb::gil_scoped_release release;
              self->build(vertices.data(), nv, f, nf, objects ? objects->data() : nullptr, cell_size, threads);
@@ -173,6 +194,7 @@ NB_MODULE(_core, m) {
            "vertices"_a, "faces"_a, "objects"_a = nb::none(), "cell_size"_a = 0.f, "threads"_a = 0)
       .def("update",
            [](HostGrid& g, In<float, 3> vertices, int threads) {
+             require_threads(threads);
              require_finite(vertices.data(), vertices.size(), "vertices");
              nb::gil_scoped_release release;
              return g.update(vertices.data(), (int64_t)vertices.shape(0), threads);
@@ -282,6 +304,7 @@ NB_MODULE(_core, m) {
            int64_t r0, int64_t r1, float tmax, float scale, std::optional<In1<int32_t>> exclude,
            std::optional<Mask> mask,
            std::string method, int threads, std::optional<In1<int64_t>> order) {
+          require_threads(threads);
           Receivers in = receivers(pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
           Method me;
           if (method == "grid") me = Method::Grid;
@@ -301,8 +324,10 @@ NB_MODULE(_core, m) {
 
   m.def("front_words",
         [](In<double, 3> nrm, In<double, 3> dirs, int threads) {
+          require_threads(threads);
           require_finite(nrm.data(), nrm.size(), "normals");
           require_finite(dirs.data(), dirs.size(), "directions");
+          require_unit_rows(dirs.data(), dirs.shape(0), "directions");
           const int64_t R = (int64_t)nrm.shape(0);
           const int N = (int)dirs.shape(0), W = words_per_vertex(N);
           auto [out, owner] = owned_array<uint32_t>((size_t)(R * W));
@@ -320,6 +345,7 @@ NB_MODULE(_core, m) {
            std::optional<In1<int32_t>> exclude,
            std::optional<Mask> mask, int threads,
            std::optional<In1<int64_t>> order, std::optional<Mask> front) {
+          require_threads(threads);
           Receivers in = receivers(pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
           if ((int64_t)moved.shape(0) != in.count) throw std::invalid_argument("moved: expected one flag per receiver");
           if (front) {
@@ -346,6 +372,7 @@ NB_MODULE(_core, m) {
               In<double, 3> dirs, float tmax, float scale, float cell_size, std::optional<In1<int64_t>> order,
               int threads,
               std::optional<Mask> mask) {
+             require_threads(threads);
              require_mesh(vertices, faces);
              if (faces.shape(0) >= (1ull << 32)) throw std::invalid_argument("faces: at most 2^32 - 1 triangles");
              if (!std::isfinite(cell_size) || cell_size < 0) throw std::invalid_argument("cell_size must be finite and >= 0");
@@ -358,6 +385,7 @@ NB_MODULE(_core, m) {
            "cell_size"_a = 0.f, "order"_a = nb::none(), "threads"_a = 0, "mask"_a = nb::none())
       .def("run",
            [](HostSweep& s, int k0, int k1, int threads) {
+             require_threads(threads);
              TraceStats st;
              {
                nb::gil_scoped_release release;
@@ -368,6 +396,7 @@ NB_MODULE(_core, m) {
            "k0"_a, "k1"_a, "threads"_a = 0, "Sweep the nodes [k0, k1).")
       .def("bits",
            [](const HostSweep& s, Bits out, int threads) {
+             require_threads(threads);
              if ((int64_t)out.shape(0) != s.n_receivers() || (int)out.shape(1) != words_per_vertex(s.n_dirs()))
                throw std::invalid_argument("bits: expected shape (" + std::to_string(s.n_receivers()) + ", " +
                                            std::to_string(words_per_vertex(s.n_dirs())) + ")");
@@ -390,6 +419,7 @@ NB_MODULE(_core, m) {
                  std::optional<In1<uint8_t>> moved, int64_t r0, int64_t r1, float tmax, float scale,
                  std::optional<In1<int32_t>> exclude, std::optional<Mask> mask, std::optional<In1<int64_t>> order,
                  int threads) {
+      require_threads(threads);
       Receivers in = receivers(pos, nrm, dirs, tmax, scale, exclude, mask, bits, r0, r1, order);
       if (moved && (int64_t)moved->shape(0) != in.count) throw std::invalid_argument("moved: expected one flag per receiver");
       std::vector<uint64_t> changed;
@@ -466,6 +496,7 @@ NB_MODULE(_core, m) {
           require_finite(pos.data(), pos.size(), "receiver positions");
           require_finite(nrm.data(), nrm.size(), "receiver normals");
           require_finite(dirs.data(), dirs.size(), "directions");
+          require_unit_rows(dirs.data(), dirs.shape(0), "directions");
           if (nrm.shape(0) != pos.shape(0)) throw std::invalid_argument("normals: expected one per receiver");
           if (dirs.shape(0) == 0) throw std::invalid_argument("directions: empty point set");
           const int W = words_per_vertex((int)dirs.shape(0));

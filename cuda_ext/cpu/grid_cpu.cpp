@@ -1,4 +1,5 @@
 #include "grid_cpu.h"
+#include "threads_cpu.h"
 
 #include "memory_cpu.h"
 
@@ -27,8 +28,6 @@ size_t next_pow2(size_t x) {
   return p;
 }
 
-int thread_count(int threads) { return threads > 0 ? threads : omp_get_max_threads(); }
-
 std::string fmt_g(double x) {
   char b[32];
   std::snprintf(b, sizeof b, "%.4g", x);
@@ -49,7 +48,7 @@ void check_cell_size(V3 lo, V3 hi, float cell) {
   }
 }
 
-void check_entries_lower_bound(const float* tri, int64_t n_faces, float cell, size_t bytes_per_entry) {
+void check_entries_lower_bound(const float* tri, int64_t n_faces, float cell, size_t bytes_per_entry, bool moved) {
   // A triangle meets at least as many cells as its projection on the plane across its normal's
   // largest axis covers cell squares: every point of that projection lies in a column of cells
   // that holds a point of the triangle, and the cell holding it overlaps the triangle.
@@ -65,8 +64,11 @@ void check_entries_lower_bound(const float* tri, int64_t n_faces, float cell, si
   const uint64_t at_least = lb >= 1.8e19 ? UINT64_MAX : (uint64_t)lb;
   if (at_least > 0xffffffffull)
     throw std::invalid_argument("grid would hold more than 2^32 entries (at least " + fmt_g((double)at_least) +
-                                "); choose a larger cell size");
-  require_memory(at_least * bytes_per_entry, "a grid of at least " + std::to_string(at_least) + " (cell, triangle) entries",
+                                (moved ? " for the moved triangles" : "") + "); choose a larger cell size");
+  const std::string entries = std::to_string(at_least) + " (cell, triangle) entries";
+  require_memory(at_least * bytes_per_entry,
+                 moved ? "the cells of " + std::to_string(n_faces) + " moved triangles (at least " + entries + ")"
+                       : "a grid of at least " + entries,
                  "choose a larger cell size");
 }
 
@@ -169,7 +171,7 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   cell_ = cell_size > 0 ? cell_size : auto_cell_size(tri_.data(), n_faces, bl, bh);
   origin_ = bl;
   check_cell_size(bl, bh, cell_);
-  check_entries_lower_bound(tri_.data(), n_faces, cell_, sizeof(KeyTri) + sizeof(uint32_t) + 2);
+  check_entries_lower_bound(tri_.data(), n_faces, cell_, sizeof(KeyTri) + sizeof(uint32_t) + 2, false);
 
   // per-triangle cell ranges and counts
   GridView g = view();
@@ -335,7 +337,7 @@ void chessboard_transform(uint8_t* field, const int* dims, const int* r0, const 
     if (x < 0 || y < 0 || z < 0 || x >= nx || y >= ny || z >= nz) return true;
     return field[field_index(x, y, z, dims)] == 0;
   };
-  const int nt = threads > 0 ? threads : omp_get_max_threads();
+  const int nt = thread_count(threads);
   // pass x: rows of S (y, z), cells of R along x
   std::vector<uint8_t> d1((size_t)rd[0] * sd[1] * sd[2]);
 #pragma omp parallel for num_threads(nt) schedule(static) collapse(2)
@@ -631,6 +633,9 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     int* r = new_range.data() + 6 * i;
     triangle_cells(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3);
   }
+  // a triangle stretched far past the cell (a vertex flung away) can cover billions of cells,
+  // which counting alone would take minutes to find out: refuse from its area first, as a build does
+  check_entries_lower_bound(new_tri.data(), m, cell_, sizeof(KeyTri), true);
   std::vector<KeyTri> ins = bin([&](int64_t i) { return (const float*)new_tri.data() + 9 * i; },
                                 [&](int64_t i) { return (const int*)new_range.data() + 6 * i; });
   if (nt > 1) {

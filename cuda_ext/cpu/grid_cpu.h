@@ -195,8 +195,9 @@ void check_cell_size(V3 lo, V3 hi, float cell);
 void check_entry_count(uint64_t n_entries);
 // Before a grid's count, which takes as long as the entries are many: a lower bound on them, and
 // check_entry_count and the memory check on it (the message says "at least"), so that a cell far
-// too fine for the triangles is refused at once instead of after minutes of counting.
-void check_entries_lower_bound(const float* tri, int64_t n_faces, float cell, size_t bytes_per_entry);
+// too fine for the triangles is refused at once instead of after minutes of counting. `moved`: the
+// triangles are an update's moved ones, in their new places, and the messages say so.
+void check_entries_lower_bound(const float* tri, int64_t n_faces, float cell, size_t bytes_per_entry, bool moved);
 // Mean edge length of the triangles (F x 9 floats), from a sample.
 double mean_edge_length(const float* tri, int64_t n_faces);
 

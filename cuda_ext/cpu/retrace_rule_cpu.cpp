@@ -1,4 +1,5 @@
 #include "retrace_rule_cpu.h"
+#include "threads_cpu.h"
 
 #include <omp.h>
 
@@ -14,7 +15,7 @@ TraceStats retrace_rule_host(const HostGrid& grid, const Receivers& in, const ui
   const int W = words_per_vertex(in.n_dirs);
   const GridView g = grid.view(), dirty = grid.dirty_view();
   const DirtySphere sphere = dirty_sphere(grid);
-  const int nt = threads > 0 ? threads : omp_get_max_threads();
+  const int nt = thread_count(threads);
   std::vector<std::vector<uint64_t>> changed_by_thread(nt);
   std::vector<TraceStats> stats(nt);
 #pragma omp parallel num_threads(nt)

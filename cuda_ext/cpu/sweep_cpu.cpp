@@ -1,4 +1,5 @@
 #include "sweep_cpu.h"
+#include "threads_cpu.h"
 
 #include "hit4_cpu.h"
 #include "memory_cpu.h"
@@ -28,8 +29,6 @@
 namespace sdprt {
 
 namespace {
-
-int thread_count(int threads) { return threads > 0 ? threads : omp_get_max_threads(); }
 
 // c ? a : b without a jump (a cmov on x86-64, masks elsewhere): GCC compiles the plain ternaries
 // of the 2 x 2 fast path as jumps on whether the triangle spans a second column or row, a coin

@@ -1,4 +1,5 @@
 #include "trace_cpu.h"
+#include "threads_cpu.h"
 
 #include <omp.h>
 
@@ -27,8 +28,6 @@ void TraceStats::add(const TraceStats& o) {
 }
 
 namespace {
-
-int thread_count(int threads) { return threads > 0 ? threads : omp_get_max_threads(); }
 
 // The near field on the host (include/sdprt/trace.h has the concept and the per-triangle code):
 // the ids of the triangles around a receiver, deduplicated, with their cones in arrays.

@@ -269,7 +269,7 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
   const float cell = in.cell_size > 0 ? in.cell_size : auto_cell_size(tri_all.data(), nf, lo, hi);
   st.cell_size = cell;
   check_cell_size(lo, hi, cell);  // as the host grid refuses it
-  check_entries_lower_bound(tri_all.data(), nf, cell, 0);  // (device memory: cudaMalloc fails cleanly)
+  check_entries_lower_bound(tri_all.data(), nf, cell, 0, false);  // (device memory: cudaMalloc fails cleanly)
 
   Events ev;
   check(cudaEventRecord(ev.a), "event");

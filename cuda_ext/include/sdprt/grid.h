@@ -109,20 +109,21 @@ SDPRT_HD bool tri_box_overlap(V3 c, float h, V3 a, V3 b, V3 cc) {
   return !(d > r || d < -r);  // d: the plane's value at the box centre
 }
 
-// The extent along x of the triangle (a, b, c) clipped to the slab y in [y0, y1], z in [z0, z1]
-// (Sutherland-Hodgman, four half-spaces: at most seven corners); false when none of it is inside.
-SDPRT_HD bool slab_extent_x(V3 a, V3 b, V3 c, float y0, float y1, float z0, float z1, float& xlo, float& xhi) {
+// The extent along axis `out` of the triangle (a, b, c) clipped to n half-spaces (Sutherland-
+// Hodgman: at most 3 + n corners), the k-th p[axis[k]] >= bound[k] for even k and <= for odd k;
+// false when none of it is inside.
+SDPRT_HD bool clipped_extent(V3 a, V3 b, V3 c, const int* axis, const float* bound, int n_planes, int out,
+                             float& lo, float& hi) {
   float p[8][3] = {{a.x, a.y, a.z}, {b.x, b.y, b.z}, {c.x, c.y, c.z}};
   int n = 3;
-  for (int k = 0; k < 4; ++k) {
-    const int ax = k < 2 ? 1 : 2;
+  for (int k = 0; k < n_planes; ++k) {
+    const int ax = axis[k];
     const float s = (k & 1) ? -1.f : 1.f;
-    const float bound = k == 0 ? y0 : (k == 1 ? y1 : (k == 2 ? z0 : z1));
     float q[8][3];
     int m = 0;
     for (int i = 0; i < n; ++i) {
       const int j = i + 1 < n ? i + 1 : 0;
-      const float ci = s * (p[i][ax] - bound), cj = s * (p[j][ax] - bound);
+      const float ci = s * (p[i][ax] - bound[k]), cj = s * (p[j][ax] - bound[k]);
       if (ci >= 0.f) {
         for (int d = 0; d < 3; ++d) q[m][d] = p[i][d];
         ++m;
@@ -138,16 +139,32 @@ SDPRT_HD bool slab_extent_x(V3 a, V3 b, V3 c, float y0, float y1, float z0, floa
     for (int i = 0; i < n; ++i)
       for (int d = 0; d < 3; ++d) p[i][d] = q[i][d];
   }
-  xlo = xhi = p[0][0];
-  for (int i = 1; i < n; ++i) xlo = min_(xlo, p[i][0]), xhi = max_(xhi, p[i][0]);
+  lo = hi = p[0][out];
+  for (int i = 1; i < n; ++i) lo = min_(lo, p[i][out]), hi = max_(hi, p[i][out]);
   return true;
+}
+
+// The extent along x of the triangle clipped to the slab y in [y0, y1], z in [z0, z1].
+SDPRT_HD bool slab_extent_x(V3 a, V3 b, V3 c, float y0, float y1, float z0, float z1, float& xlo, float& xhi) {
+  const int axis[4] = {1, 1, 2, 2};
+  const float bound[4] = {y0, y1, z0, z1};
+  return clipped_extent(a, b, c, axis, bound, 4, 0, xlo, xhi);
+}
+
+// The extent along y of the triangle clipped to the slab z in [z0, z1].
+SDPRT_HD bool slab_extent_y(V3 a, V3 b, V3 c, float z0, float z1, float& ylo, float& yhi) {
+  const int axis[2] = {2, 2};
+  const float bound[2] = {z0, z1};
+  return clipped_extent(a, b, c, axis, bound, 2, 1, ylo, yhi);
 }
 
 // Calls f(x, y, z) for every cell of the range [lo, hi] that the triangle overlaps (grown
 // cells), and returns how many. Build, update and the device build all bin with this. A large
-// range is walked row by row (y, z), each row only where the triangle clipped to the row's slab
-// lies, a cell wider on each side: a long slanted triangle costs its area in cells, not its
-// box's volume. The cells, their order and the test that decides each are the same.
+// range is walked layer by layer (z) and row by row (y), each layer only over the rows the
+// triangle clipped to the layer's slab reaches and each row only where the triangle clipped to the
+// row's slab lies, a cell wider on each side: a long slanted triangle costs its area in cells, not
+// its box's volume or its box's square of rows. The cells, their order and the test that decides
+// each are the same.
 template <class F>
 SDPRT_HD int64_t for_each_cell(const GridView& g, V3 a, V3 b, V3 c, const int* lo, const int* hi, F&& f) {
   if (lo[0] == hi[0] && lo[1] == hi[1] && lo[2] == hi[2]) {
@@ -158,8 +175,17 @@ SDPRT_HD int64_t for_each_cell(const GridView& g, V3 a, V3 b, V3 c, const int* l
   const bool by_rows = (int64_t)(hi[0] - lo[0] + 1) * (hi[1] - lo[1] + 1) * (hi[2] - lo[2] + 1) > 64;
   const float slab = h + g.cell * 0.0625f;  // the grown cells and a margin far above rounding
   int64_t n = 0;  // a large triangle at a fine cell covers more than 2^31
-  for (int z = lo[2]; z <= hi[2]; ++z)
-    for (int y = lo[1]; y <= hi[1]; ++y) {
+  for (int z = lo[2]; z <= hi[2]; ++z) {
+    int y0 = lo[1], y1 = hi[1];
+    if (by_rows) {  // only the rows the triangle's part in this layer can reach: a sliver's box is
+                    // a vast square of rows, its layer a few
+      const float cz = g.origin.z + ((float)z + 0.5f) * g.cell;
+      float ya, yb;
+      if (!slab_extent_y(a, b, c, cz - slab, cz + slab, ya, yb)) continue;
+      y0 = max_(lo[1], cell_coord(ya - slab, g.origin.y, g.inv_cell) - 1);
+      y1 = min_(hi[1], cell_coord(yb + slab, g.origin.y, g.inv_cell) + 1);
+    }
+    for (int y = y0; y <= y1; ++y) {
       int x0 = lo[0], x1 = hi[0];
       if (by_rows) {
         const float cy = g.origin.y + ((float)y + 0.5f) * g.cell, cz = g.origin.z + ((float)z + 0.5f) * g.cell;
@@ -177,6 +203,7 @@ SDPRT_HD int64_t for_each_cell(const GridView& g, V3 a, V3 b, V3 c, const int* l
         }
       }
     }
+  }
   return n;
 }
 
