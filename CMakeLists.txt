@@ -65,7 +65,21 @@ target_include_directories(_core PRIVATE cuda_ext/include)
 target_link_libraries(_core PRIVATE OpenMP::OpenMP_CXX)
 target_compile_options(_core PRIVATE
   $<$<COMPILE_LANGUAGE:CXX>:-ffp-contract=off -fno-fast-math -O3 -Wall>)
-message(STATUS "sdprt: CUDA backend ${SDPRT_HAVE_CUDA}, emulated ${SDPRT_CUDA_EMU}")
+# A test build: the core under AddressSanitizer and UndefinedBehaviorSanitizer (float-to-int
+# overflow included) with libstdc++'s checked containers, so that a read past an array or an
+# undefined cast in the core ends the tests instead of passing unseen (.ci/run runs the boundary's
+# tests on it). Python is not built with ASan, so its runtime must be loaded first:
+# LD_PRELOAD="$(g++ -print-file-name=libasan.so) $(g++ -print-file-name=libstdc++.so)"
+# ASAN_OPTIONS=detect_leaks=0 (the interpreter's own allocations live until exit).
+option(SDPRT_SANITIZE "Build the core with ASan and UBSan (tests only)" OFF)
+if(SDPRT_SANITIZE)
+  set(SDPRT_SANITIZE_FLAGS -fsanitize=address,undefined,float-cast-overflow -fno-sanitize-recover=all
+      -fno-omit-frame-pointer -g)
+  target_compile_options(_core PRIVATE $<$<COMPILE_LANGUAGE:CXX>:${SDPRT_SANITIZE_FLAGS}>)
+  target_compile_definitions(_core PRIVATE _GLIBCXX_ASSERTIONS)
+  target_link_options(_core PRIVATE ${SDPRT_SANITIZE_FLAGS})
+endif()
+message(STATUS "sdprt: CUDA backend ${SDPRT_HAVE_CUDA}, emulated ${SDPRT_CUDA_EMU}, sanitized ${SDPRT_SANITIZE}")
 
 install(TARGETS _core LIBRARY DESTINATION sdprt)
 install(DIRECTORY shaders/ DESTINATION sdprt/shaders)
