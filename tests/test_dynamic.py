@@ -477,13 +477,26 @@ def test_grid_updates_of_the_same_triangles_bin_as_the_first_time():
         assert np.array_equal(bits, fresh), f"step {step} ({name})"
 
 
+def _assert_unchanged_and_traces_like_fresh(g, entries, cells, a, f, n, x):
+    # a refused update leaves the grid whole: its counts as before, and the bits of a fresh grid
+    from sdprt import _core
+    from sdprt import visibility as V
+
+    assert not g.broken and g.entries == entries and g.occupied_cells == cells
+    bits = np.zeros((len(a), V.words_per_vertex(len(x))), np.uint32)
+    fresh = np.zeros_like(bits)
+    _core.trace(g, a, n, x, bits, 0, len(a), np.inf, V.offset_scale(a), None, None, "grid", 1, None)
+    _core.trace(_core.Grid(a, f, None, 0.0, 1), a, n, x, fresh, 0, len(a), np.inf, V.offset_scale(a), None, None,
+                "grid", 1, None)
+    assert np.array_equal(bits, fresh)
+
+
 @pytest.mark.parametrize("threads", [1, 2])
 def test_a_grid_update_moving_a_vertex_past_the_cell_keys_is_refused_and_changes_nothing(threads):
     # the cells' keys hold 2^21 cells an axis: a vertex 2^19 cells or more from the grid's origin
     # is refused before the update changes anything, naming the first such vertex (a coordinate
     # that is not finite is refused before, by the binding's check of its input)
     from sdprt import _core
-    from sdprt import visibility as V
 
     from conftest import ball_over_slab
 
@@ -503,13 +516,7 @@ def test_a_grid_update_moving_a_vertex_past_the_cell_keys_is_refused_and_changes
     far[j, 0] = np.inf
     with pytest.raises(ValueError, match=f"non-finite value .* at row {j}"):
         g.update(far, threads)
-    assert not g.broken and g.entries == entries and g.occupied_cells == cells
-    bits = np.zeros((len(a), V.words_per_vertex(len(x))), np.uint32)
-    fresh = np.zeros_like(bits)
-    _core.trace(g, a, n, x, bits, 0, len(a), np.inf, V.offset_scale(a), None, None, "grid", 1, None)
-    _core.trace(_core.Grid(a, f, None, 0.0, 1), a, n, x, fresh, 0, len(a), np.inf, V.offset_scale(a), None, None,
-                "grid", 1, None)
-    assert np.array_equal(bits, fresh)
+    _assert_unchanged_and_traces_like_fresh(g, entries, cells, a, f, n, x)
 
 
 def test_a_grid_update_that_stretches_triangles_over_too_many_cells_is_refused_at_once():
@@ -517,7 +524,6 @@ def test_a_grid_update_that_stretches_triangles_over_too_many_cells_is_refused_a
     # stretch it over 2^35 cells: refused from the triangles' areas before any cell is counted
     # (counting them would take minutes), with the grid as it was
     from sdprt import _core
-    from sdprt import visibility as V
 
     from conftest import ball_over_slab
 
@@ -531,13 +537,7 @@ def test_a_grid_update_that_stretches_triangles_over_too_many_cells_is_refused_a
     far[j, 1] += np.float32(2.0 ** 18) * np.float32(g.cell_size)
     with pytest.raises(ValueError, match=r"more than 2\^32 entries \(at least .* for the moved triangles\); choose a larger cell size"):
         g.update(far, 2)
-    assert not g.broken and g.entries == entries and g.occupied_cells == cells
-    bits = np.zeros((len(a), V.words_per_vertex(len(x))), np.uint32)
-    fresh = np.zeros_like(bits)
-    _core.trace(g, a, n, x, bits, 0, len(a), np.inf, V.offset_scale(a), None, None, "grid", 1, None)
-    _core.trace(_core.Grid(a, f, None, 0.0, 1), a, n, x, fresh, 0, len(a), np.inf, V.offset_scale(a), None, None,
-                "grid", 1, None)
-    assert np.array_equal(bits, fresh)
+    _assert_unchanged_and_traces_like_fresh(g, entries, cells, a, f, n, x)
 
 
 def test_a_grid_update_that_fails_part_way_refuses_every_later_use():

@@ -110,18 +110,23 @@ nb::dict stats_dict(const TraceStats& s) {
   return d;
 }
 
-// The receivers and the nodes, as every host backend takes them.
+// The nodes: at least one, at most 2^24, finite unit vectors.
+void check_directions(const In<double, 3>& dirs) {
+  if (dirs.shape(0) == 0) throw std::invalid_argument("directions: empty point set");
+  if (dirs.shape(0) > (1u << 24)) throw std::invalid_argument("directions: too many points");
+  require_finite(dirs.data(), dirs.size(), "directions");
+  require_unit_rows(dirs.data(), dirs.shape(0), "directions");
+}
+
+// The receivers and the nodes, as every backend takes them.
 Receivers check_receivers(const In<float, 3>& pos, const In<double, 3>& nrm, const In<double, 3>& dirs, float tmax,
                           float scale, const std::optional<In1<int64_t>>& order) {
   Receivers in;
   in.count = (int64_t)pos.shape(0);
   if ((int64_t)nrm.shape(0) != in.count) throw std::invalid_argument("normals: expected one per receiver");
-  if (dirs.shape(0) == 0) throw std::invalid_argument("directions: empty point set");
-  if (dirs.shape(0) > (1u << 24)) throw std::invalid_argument("directions: too many points");
+  check_directions(dirs);
   require_finite(pos.data(), pos.size(), "receiver positions");
   require_finite(nrm.data(), nrm.size(), "receiver normals");
-  require_finite(dirs.data(), dirs.size(), "directions");
-  require_unit_rows(dirs.data(), dirs.shape(0), "directions");
   if (!(tmax > 0)) throw std::invalid_argument("max_distance must be positive");
   if (!(scale > 0) || !std::isfinite(scale)) throw std::invalid_argument("offset scale must be positive and finite");
   in.pos = pos.data();
@@ -326,8 +331,7 @@ NB_MODULE(_core, m) {
         [](In<double, 3> nrm, In<double, 3> dirs, int threads) {
           require_threads(threads);
           require_finite(nrm.data(), nrm.size(), "normals");
-          require_finite(dirs.data(), dirs.size(), "directions");
-          require_unit_rows(dirs.data(), dirs.shape(0), "directions");
+          check_directions(dirs);
           const int64_t R = (int64_t)nrm.shape(0);
           const int N = (int)dirs.shape(0), W = words_per_vertex(N);
           auto [out, owner] = owned_array<uint32_t>((size_t)(R * W));
@@ -493,27 +497,20 @@ NB_MODULE(_core, m) {
           CudaBakeInput in;
           const int64_t nv = (int64_t)vertices.shape(0), nf = (int64_t)faces.shape(0);
           require_mesh(vertices, faces);
-          require_finite(pos.data(), pos.size(), "receiver positions");
-          require_finite(nrm.data(), nrm.size(), "receiver normals");
-          require_finite(dirs.data(), dirs.size(), "directions");
-          require_unit_rows(dirs.data(), dirs.shape(0), "directions");
-          if (nrm.shape(0) != pos.shape(0)) throw std::invalid_argument("normals: expected one per receiver");
-          if (dirs.shape(0) == 0) throw std::invalid_argument("directions: empty point set");
-          const int W = words_per_vertex((int)dirs.shape(0));
+          const Receivers r = check_receivers(pos, nrm, dirs, tmax, scale, std::nullopt);
+          const int W = words_per_vertex(r.n_dirs);
           if (bits.shape(0) != pos.shape(0) || (int)bits.shape(1) != W) throw std::invalid_argument("bits: wrong shape");
-          if (!(tmax > 0)) throw std::invalid_argument("max_distance must be positive");
-          if (!(scale > 0) || !std::isfinite(scale)) throw std::invalid_argument("offset scale must be positive and finite");
           in.vertices = vertices.data();
           in.n_vertices = nv;
           in.faces = faces.data();
           in.n_faces = nf;
-          in.pos = pos.data();
-          in.nrm = nrm.data();
-          in.n_recv = (int64_t)pos.shape(0);
-          in.dirs = dirs.data();
-          in.n_dirs = (int)dirs.shape(0);
-          in.tmax = tmax;
-          in.scale = scale;
+          in.pos = r.pos;
+          in.nrm = r.nrm;
+          in.n_recv = r.count;
+          in.dirs = r.dirs;
+          in.n_dirs = r.n_dirs;
+          in.tmax = r.tmax;
+          in.scale = r.scale;
           in.cell_size = cell_size;
           in.launch_receivers = launch_receivers;
           in.near_field = near_field;

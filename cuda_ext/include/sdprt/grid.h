@@ -176,10 +176,10 @@ SDPRT_HD int64_t for_each_cell(const GridView& g, V3 a, V3 b, V3 c, const int* l
   const float slab = h + g.cell * 0.0625f;  // the grown cells and a margin far above rounding
   int64_t n = 0;  // a large triangle at a fine cell covers more than 2^31
   for (int z = lo[2]; z <= hi[2]; ++z) {
+    const float cz = g.origin.z + ((float)z + 0.5f) * g.cell;
     int y0 = lo[1], y1 = hi[1];
     if (by_rows) {  // only the rows the triangle's part in this layer can reach: a sliver's box is
                     // a vast square of rows, its layer a few
-      const float cz = g.origin.z + ((float)z + 0.5f) * g.cell;
       float ya, yb;
       if (!slab_extent_y(a, b, c, cz - slab, cz + slab, ya, yb)) continue;
       y0 = max_(lo[1], cell_coord(ya - slab, g.origin.y, g.inv_cell) - 1);
@@ -188,15 +188,14 @@ SDPRT_HD int64_t for_each_cell(const GridView& g, V3 a, V3 b, V3 c, const int* l
     for (int y = y0; y <= y1; ++y) {
       int x0 = lo[0], x1 = hi[0];
       if (by_rows) {
-        const float cy = g.origin.y + ((float)y + 0.5f) * g.cell, cz = g.origin.z + ((float)z + 0.5f) * g.cell;
+        const float cy = g.origin.y + ((float)y + 0.5f) * g.cell;
         float xa, xb;
         if (!slab_extent_x(a, b, c, cy - slab, cy + slab, cz - slab, cz + slab, xa, xb)) continue;
         x0 = max_(lo[0], cell_coord(xa - slab, g.origin.x, g.inv_cell) - 1);
         x1 = min_(hi[0], cell_coord(xb + slab, g.origin.x, g.inv_cell) + 1);
       }
       for (int x = x0; x <= x1; ++x) {
-        const V3 centre{g.origin.x + ((float)x + 0.5f) * g.cell, g.origin.y + ((float)y + 0.5f) * g.cell,
-                        g.origin.z + ((float)z + 0.5f) * g.cell};
+        const V3 centre{g.origin.x + ((float)x + 0.5f) * g.cell, g.origin.y + ((float)y + 0.5f) * g.cell, cz};
         if (tri_box_overlap(centre, h, a, b, c)) {
           f(x, y, z);
           ++n;
