@@ -55,7 +55,7 @@ def test_load_refuses_unshipped_t(bad):
 
 
 def _design_params() -> list:
-    # t > 60 costs ~100 s of CPU in all (N^2 t grows like t^5), t <= 60 about a second.
+    # t > 60 costs ~15 s of CPU in all (N t^2 grows like t^4), t <= 60 about a second.
     return [pytest.param(t, marks=[pytest.mark.slow] if t > 60 else [], id=f"t{t}") for t, _ in SHIPPED]
 
 
@@ -154,6 +154,16 @@ def test_a_degree_t_plus_1_polynomial_is_not_integrated_exactly():
     assert max(errors) > 1e-3
 
 
+def _near_the_poles():
+    # the poles themselves and points within 1e-9 .. 1e-2 of them (where the harmonics' start,
+    # (x + i y)^m, is nearly 0), with a ring of others
+    r = np.concatenate([[0.0], 10.0 ** -np.arange(9.0, 1.0, -1.0)])
+    phi = np.linspace(0.0, 2 * np.pi, len(r), endpoint=False)
+    cap = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(1 - r * r)], axis=1)
+    ring, _ = designs.fibonacci(150)
+    return np.concatenate([cap, cap * [1, -1, -1], ring])
+
+
 def _residual_by_numpy(points, t, weights):
     """A_{N,t} from numpy's Legendre series on the full Gram matrix (small N only)."""
     g = np.clip(points @ points.T, -1.0, 1.0)
@@ -168,6 +178,8 @@ def _residual_by_numpy(points, t, weights):
         (designs.load(7)[0], 9),
         (designs.random(300, seed=3)[0], 12),
         (designs.fibonacci(500)[0], 25),
+        (designs.random(400, seed=4)[0], 126),  # the highest degree a shipped design is checked at
+        (_near_the_poles(), 60),
     ],
 )
 def test_residual_agrees_with_numpy_legendre(points, t):
@@ -184,7 +196,7 @@ def test_residual_agrees_with_numpy_legendre(points, t):
 
 
 def test_residuals_are_the_running_values_of_residual_and_never_decrease():
-    pts, w = designs.random(700, seed=5)  # 700 > one block: exercises the blocking
+    pts, w = designs.random(700, seed=5)
     a = designs.residuals(pts, 15, w)
     assert a.shape == (16,) and a[0] == 0.0
     for t in (1, 6, 15):

@@ -201,11 +201,6 @@ def _as_points(points) -> np.ndarray:
     return pts
 
 
-# Rows (and columns) per block of the Gram matrix: the four 128 x 128 float64 arrays of the
-# recurrence (128 KiB each) stay in L2 cache while it runs through l = 1..t; measured fastest here.
-_BLOCK = 128
-
-
 def residual(points, t: int, weights=None) -> float:
     """Sloan-Womersley residual A_{N,t} = sum_ij w_i w_j sum_{l=1..t} (2l+1) P_l(x_i . x_j).
 
@@ -218,12 +213,16 @@ def residual(points, t: int, weights=None) -> float:
 def residuals(points, t_max: int, weights=None) -> np.ndarray:
     """A_{N,t} for every t = 0..t_max at the cost of one: element t of the returned array.
 
-    P_l comes from the three-term recurrence (l+1) P_{l+1} = (2l+1) x P_l - l P_{l-1}, run in its
-    monic form p_{l+1} = x p_l - l^2/(4l^2-1) p_{l-1} (P_l = k_l p_l, k_l = (2l)!/(2^l l!^2)), which
-    is the same recurrence rescaled and needs one multiply fewer per step. Each block of the Gram
-    matrix G = X X^T yields m_l = w^T P_l(G) w for all l; then A_t = sum_{l=1..t} (2l+1) m_l. The
-    blocks use G's symmetry; memory is O(block^2), whatever N is. It runs on one core (threads
-    only add GIL contention at this block size): parallelize over point sets with processes."""
+    By the addition theorem, (2l+1) P_l(x . y) = 4 pi sum_m Y_lm(x) conj(Y_lm(y)) for the
+    orthonormal spherical harmonics, so the degree-l term of the double sum over the Gram matrix is
+    4 pi sum_m |S_lm|^2 with the cubature's moments S_lm = sum_i w_i Y_lm(x_i): O(N t^2) work and
+    O(N) memory, where the Gram matrix takes O(N^2 t) (t = 125: 0.6 s against ~9 s here). Each
+    degree's term is a sum of squares, so the running values never decrease and a design's
+    residual is its moments' rounding (~1e-28), not the Gram sum's cancellation (~1e-13). The
+    harmonics come from the normalized associated Legendre recurrence in l for each order m,
+    started from c_m (x + i y)^m (the sin^m of the pole's term times e^{i m phi}, with no division
+    by the distance to the axis); tests/test_designs.py checks them against numpy's Legendre series
+    over the whole Gram matrix."""
     pts = _as_points(points)
     if isinstance(t_max, bool) or not isinstance(t_max, (int, np.integer)) or t_max < 0:
         raise ValueError(f"t must be a non-negative integer, got {t_max!r}")
@@ -237,18 +236,42 @@ def residuals(points, t_max: int, weights=None) -> np.ndarray:
     if np.any(off):
         k = int(np.argmax(off))
         raise ValueError(f"points must be unit vectors: point {k} has norm {norms[k]:.9g}")
-    # Renormalize so that x.x = 1 to rounding: the diagonal P_l(1) = 1 is then right, and inner
-    # products cannot leave [-1, 1] by more than rounding.
     pts = pts / norms[:, None]
-
-    parts = []
-    for i in range(0, n, _BLOCK):
-        for j in range(i, n, _BLOCK):
-            # An off-diagonal block stands for itself and its transpose.
-            parts.append(_block_moments(pts, w, t_max, i, j) * (1.0 if i == j else 2.0))
-    m = np.array([math.fsum(col) for col in zip(*parts)])
-    ls = np.arange(t_max + 1)
-    terms = (2.0 * ls + 1.0) * m
+    z = pts[:, 2].copy()
+    # the real and imaginary parts as two rows: the recurrence's coefficients are real
+    xy = np.stack([pts[:, 0], pts[:, 1]])
+    # power[l] = sum_m |S_lm|^2 over m = -l..l (the orders -m and m have the same modulus)
+    power = np.zeros(t_max + 1)
+    pole = np.zeros((2, n))
+    pole[0] = 1.0 / math.sqrt(4.0 * math.pi)  # Y_mm e^{i m phi} at m = 0
+    prev, cur = np.empty_like(pole), np.empty_like(pole)
+    for m in range(t_max + 1):
+        if m > 0:  # pole *= (x + i y) sqrt((2m + 1) / 2m)
+            c = math.sqrt((2.0 * m + 1.0) / (2.0 * m))
+            re = (pole[0] * xy[0] - pole[1] * xy[1]) * c
+            pole[1] = (pole[0] * xy[1] + pole[1] * xy[0]) * c
+            pole[0] = re
+        twice = 1.0 if m == 0 else 2.0
+        s_m = pole @ w
+        power[m] += twice * (s_m @ s_m)
+        if m == t_max:
+            break
+        prev[:] = pole
+        np.multiply(pole, z, out=cur)
+        cur *= math.sqrt(2.0 * m + 3.0)  # degree m + 1
+        s_m = cur @ w
+        power[m + 1] += twice * (s_m @ s_m)
+        for l in range(m + 2, t_max + 1):
+            a = math.sqrt((4.0 * l * l - 1.0) / (l * l - m * m))
+            b = math.sqrt(((l - 1.0) ** 2 - m * m) / (4.0 * (l - 1.0) ** 2 - 1.0))
+            # prev <- a (z cur - b prev), the degree l; then the two swap names
+            prev *= -b
+            prev += z * cur
+            prev *= a
+            prev, cur = cur, prev
+            s_m = cur @ w
+            power[l] += twice * (s_m @ s_m)
+    terms = 4.0 * math.pi * power
     terms[0] = 0.0
     return np.cumsum(terms)
 
@@ -264,28 +287,3 @@ def _check_weights(weights, n: int) -> np.ndarray:
     if abs(w.sum() - 1.0) > 1e-9:
         raise ValueError(f"weights must sum to 1 (they sum to {w.sum():.12g})")
     return w
-
-
-def _block_moments(pts, w, t_max, i, j) -> np.ndarray:
-    """m_l = sum over the (i, j) block of w_a w_b P_l(x_a . x_b), for l = 0..t_max."""
-    wab = np.outer(w[i : i + _BLOCK], w[j : j + _BLOCK])
-    x = pts[i : i + _BLOCK] @ pts[j : j + _BLOCK].T
-    np.clip(x, -1.0, 1.0, out=x)
-    # The recurrence is linear and elementwise, so it can carry the weights from the start:
-    # q_l = w_a w_b p_l(x). A plain sum then gives m_l, with no BLAS call (whose own threads
-    # would fight this pool's) inside the loop.
-    m = np.empty(t_max + 1)
-    q_prev = wab  # w_a w_b p_0
-    q = x * wab  # w_a w_b p_1
-    tmp = np.empty_like(x)
-    m[0] = q_prev.sum()
-    m[1] = q.sum()
-    k = 1.0  # k_1
-    for l in range(1, t_max):
-        np.multiply(x, q, out=tmp)
-        q_prev *= l * l / (4.0 * l * l - 1.0)
-        np.subtract(tmp, q_prev, out=q_prev)
-        q, q_prev = q_prev, q  # q = w_a w_b p_{l+1}
-        k *= (2.0 * l + 1.0) / (l + 1.0)
-        m[l + 1] = k * q.sum()
-    return m

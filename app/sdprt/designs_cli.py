@@ -11,10 +11,11 @@ import numpy as np
 
 from . import designs
 
-# The bar: a shipped t-design has |A_{N,t}| below this (its tables reach ~1e-13).
+# The bar: a shipped t-design has |A_{N,t}| below this (computed from its moments, the
+# shipped tables reach ~1e-27; the Gram matrix's sum had stopped at its cancellation, ~1e-13).
 TOL = 1e-12
-# Without --all, verify stops here: t <= 60 takes about a second, while t = 61..125 cost ~100 s of CPU
-# (the residual costs N^2 t, about t^5 / 4).
+# Without --all, verify stops here: t <= 60 takes about a second, t = 61..125 about 15 s of CPU
+# (the residual costs N t^2, about t^4 / 2).
 DEFAULT_T_MAX = 60
 
 
@@ -34,8 +35,8 @@ def add_parser(sub):
             "Compute the Sloan-Womersley residual A_{N,t} of each shipped design at its t and at "
             f"t+1. A design passes when |A_t| < {TOL:g} and its points are unit vectors; the "
             f"command exits 1 if any fails. By default it checks t = 1..{DEFAULT_T_MAX} (about a "
-            "second); --all checks every shipped design, which takes about 100 s of CPU time "
-            "(about a minute on 2 free cores; the cost grows like N^2 t, t = 125 alone is ~5 s)."
+            "second); --all checks every shipped design, which takes about 15 s of CPU time "
+            "(about 8 s on 2 free cores; the cost grows like N t^2, t = 125 alone is ~0.6 s)."
         ),
     )
     which = v.add_mutually_exclusive_group()
@@ -96,7 +97,7 @@ def _verify(t_only: int | None, everything: bool, jobs: int | None) -> int:
             _progress(show, len(results), len(todo))
     else:
         # Largest first, so that the long t = 125 job does not start last.
-        order = sorted(todo, key=lambda t: -shipped[t] ** 2 * t)
+        order = sorted(todo, key=lambda t: -shipped[t] * t * t)
         with ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as ex:
             for fut in as_completed([ex.submit(_check, t) for t in order]):
                 r = fut.result()
