@@ -636,8 +636,13 @@ def test_a_sliver_across_a_vast_box_bins_layer_by_layer():
     assert g.cell_size == np.float32(cell)
     t = np.linspace(0.0, 1.0, 4 * 2 ** 14)[:, None]
     pts = np.concatenate([a + t * (b - a), a + t * (c - a)])
-    base = np.unique(np.floor(pts / cell).astype(np.int64), axis=0)
-    near = np.unique((base[:, None, :] + np.stack(np.meshgrid(*[np.arange(-2, 3)] * 3, indexing="ij"), -1).reshape(1, -1, 3)).reshape(-1, 3), axis=0)
+    # the cells as one integer each (21 bits an axis, offset by 2 to stay non-negative): a 1D unique
+    # takes a second where the rows' own took 18
+    key = np.array([1 << 42, 1 << 21, 1], np.int64)
+    base = np.unique((np.floor(pts / cell).astype(np.int64) + 2) @ key)
+    offsets = np.stack(np.meshgrid(*[np.arange(-2, 3)] * 3, indexing="ij"), -1).reshape(-1, 3) @ key
+    near = np.unique((base[:, None] + offsets[None, :]).ravel())
+    near = np.stack([near >> 42, (near >> 21) & ((1 << 21) - 1), near & ((1 << 21) - 1)], axis=1) - 2
     expect = _sat_cells(a, b, c, g.cell_size, near)
     assert g.entries == g.occupied_cells == expect > 3 * 2 ** 14
 
