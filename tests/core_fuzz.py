@@ -8,7 +8,8 @@ receivers, nodes (now and then one that is not a unit vector) and arguments (cel
 too fine to far too coarse, thread counts, receiver ranges, masks, orders, excludes, max
 distances, offset scales), now and then an array one row short, one row long or of the wrong
 width, and calls one entry: Grid, Grid.update (then retrace), trace, retrace, retrace_rule,
-Sweep (run, bits), front_words, morton_order, ray_triangle_hits, area_weighted_normals. Every call
+Sweep (run, bits), front_words, morton_order, ray_triangle_hits, area_weighted_normals,
+grid_entries_lower_bound. Every call
 must return or raise one of Python's ordinary errors. A crash ends the process, and a call that
 runs past 60 s ends it through faulthandler; either way the last line of stdout names the case, and
 the test (test_core_input.py) fails with it. Prints one JSON line of counts at the end.
@@ -91,7 +92,7 @@ class Case:
         """(name, call) of one random case."""
         rng, S = self.rng, self.misshape
         what = str(rng.choice(["grid", "trace", "retrace", "rule", "sweep", "update", "front", "morton", "hits",
-                               "normals"]))
+                               "normals", "bound"]))
         v, f = self.mesh()
         finite = np.isfinite(v).all(axis=1)
         ext = float(np.ptp(v[finite], axis=0).max()) if finite.any() else 1.0
@@ -109,7 +110,10 @@ class Case:
             bits = self.weird_int()
             return what, lambda: C.morton_order(pts, bits)
         if what == "normals":
-            return what, lambda: C.area_weighted_normals(v.astype(np.float64), f)
+            return what, lambda: C.area_weighted_normals(S(v.astype(np.float64), np.float64), S(f, np.int32))
+        if what == "bound":
+            c = self.weird_float() if rng.random() < 0.5 else cell
+            return what, lambda: C.grid_entries_lower_bound(v, f, c)
         if what == "hits":
             n = int(rng.integers(0, 10))
             o = rng.normal(size=(n, 3)).astype(np.float32)
@@ -159,7 +163,7 @@ class Case:
         def grid():
             return C.Grid(v, f, objs, cell, thr)
         if what == "grid":
-            return what, grid
+            return what, lambda: grid()._distance_field(bool(rng.random() < 0.5))
         if what == "trace":
             method = str(rng.choice(["grid", "beam", "brute", "nope"]))
             args = (S(p, np.float32), S(n, np.float64), D, bits, r0, r1, tmax, scale, S(excl, np.int32),

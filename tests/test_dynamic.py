@@ -873,3 +873,38 @@ def test_a_cancelled_bake_or_step_leaves_no_state_to_step_from():
     d.step(1.5)
     ref.bake_full(1.5)
     assert np.array_equal(d.bits(), ref.bits())
+
+
+def _chessboard(occupied, cap=8):
+    # scipy's chessboard distance to the nearest occupied cell, cells outside counting as occupied,
+    # capped as the grid caps it (kMaxSkip)
+    from scipy import ndimage
+
+    d = ndimage.distance_transform_cdt(np.pad(~occupied, 1, constant_values=False), metric="chessboard")
+    return np.minimum(d[1:-1, 1:-1, 1:-1], cap)
+
+
+@pytest.mark.parametrize("cell", [0.0, 0.02])
+def test_the_grids_empty_space_distances_are_scipys_chessboard_transform(cell):
+    # the fields that let a ray skip empty space (and a retrace skip all but the dirty cells) must
+    # never claim more room than there is; they are also as large as they can be, so they equal an
+    # independent transform: after a build, after an update's refresh of a window of the field, and
+    # for the dirty cells. Their zeros are the occupied (dirty) cells, each counted once.
+    from sdprt import _core
+
+    from conftest import ball_over_slab
+
+    a, f, n, ball = ball_over_slab(2.0, 1.3)
+    g = _core.Grid(a, f, None, cell, 2)
+    _, field = g._distance_field()
+    assert field.size > 0 and (field == 0).sum() == g.occupied_cells
+    assert np.array_equal(field, _chessboard(field == 0))
+    moved = a.copy()
+    moved[ball] += np.float32([0.03, 0.1, -0.02])  # the ball rises (within the field's margin of 8 cells)
+    g.update(moved, 2)
+    _, field = g._distance_field()
+    assert (field == 0).sum() == g.occupied_cells
+    assert np.array_equal(field, _chessboard(field == 0))
+    _, dirty = g._distance_field(dirty=True)
+    assert dirty.size > 0 and (dirty == 0).sum() == g.dirty_cells > 0
+    assert np.array_equal(dirty, _chessboard(dirty == 0))

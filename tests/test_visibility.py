@@ -679,3 +679,29 @@ def test_unit_float32_rounds_as_ldexp_does_at_every_exponent():
         assert np.array_equal(out.view(np.uint32), ref.view(np.uint32)), e
     out = V.unit_float32(np.asfortranarray(base), np.zeros(3), 0)
     assert out.flags["C_CONTIGUOUS"] and np.array_equal(out, base.astype(np.float32))
+
+
+def test_a_fine_cell_size_is_announced_before_a_slow_grid_build(monkeypatch, capsys):
+    # a cell far below the mesh's own makes a grid build that runs for minutes in one call, with no
+    # bar: the bake says so first, from the core's lower bound on the entries (the bound the build
+    # itself checks against memory), which never exceeds the entries a build makes
+    import trimesh
+
+    from sdprt import _core
+
+    m = trimesh.creation.icosphere(3)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    x, _ = designs.load(3)
+    v32, f32 = v.astype(np.float32), f.astype(np.int32)
+    for cell in (0.3, 0.05, 0.01):
+        g = _core.Grid(v32, f32, None, cell, 1)
+        assert 0 < _core.grid_entries_lower_bound(v32, f32, cell) <= g.entries
+    monkeypatch.setattr(V, "SLOW_GRID_ENTRIES", 20_000)  # what a cell of 0.01 makes here
+    V.bake(v, f, points=x, backend="cpu", cell_size=0.01)
+    note = capsys.readouterr().err
+    assert "cell size 0.01 makes a grid of at least" in note and "may take minutes" in note
+    for quiet in (dict(), dict(cell_size=0.3), dict(cell_size=0.01, progress=False)):
+        V.bake(v, f, points=x, backend="cpu", **quiet)
+        assert "makes a grid" not in capsys.readouterr().err
+    with pytest.raises(ValueError, match="cell_size must be positive"):
+        _core.grid_entries_lower_bound(v32, f32, 0.0)

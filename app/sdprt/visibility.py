@@ -7,6 +7,7 @@ cuda_ext/include/sdprt; `gl-depth` (sdprt.gl_depth) is the depth-buffer method o
 from __future__ import annotations
 
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -262,6 +263,8 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
     v32, cell_size, tmax, e2 = tracer_inputs(vertices, cell_size, max_distance)
     f32 = faces_in_z_order(v32, faces)
     x = np.ascontiguousarray(points, dtype=np.float64)
+    if cell_size > 0 and progress is not False:
+        _note_a_slow_grid(_core.grid_entries_lower_bound(v32, f32, cell_size), math.ldexp(cell_size, e2))
     grid = _core.Grid(v32, f32, None, cell_size, int(threads))
     t1 = time.perf_counter()
     scale = offset_scale(v32)
@@ -289,6 +292,19 @@ def trace_cpu(vertices, faces, normals, points, max_distance=math.inf, method="g
     totals.update(seconds_build=(t1 - t0) if method in ("grid", "beam") else 0.0, seconds_trace=t2 - t1,
                   cell_size=math.ldexp(grid.cell_size, e2), occupied_cells=grid.occupied_cells, grid_entries=grid.entries)
     return bits, totals
+
+
+# A grid of at least this many (cell, triangle) entries takes ten seconds or more to build here
+# (about 0.5-1 us an entry on the 2-core development VM), with no bar: the build is one call.
+SLOW_GRID_ENTRIES = 1e7
+
+
+def _note_a_slow_grid(at_least: float, cell_size: float) -> None:
+    """One line on stderr before a build that will take a while, which the user's cell_size chose."""
+    if at_least >= SLOW_GRID_ENTRIES:
+        print(f"sdprt: cell size {cell_size:.3g} makes a grid of at least {at_least:.3g} (cell, triangle) entries; "
+              "building it may take minutes (leave the cell size out to let sdprt choose one from the mesh)",
+              file=sys.stderr, flush=True)
 
 
 def trace_sweep(vertices, faces, normals, points, max_distance=math.inf, cell_size=0.0, threads=0, progress=None):

@@ -222,6 +222,18 @@ NB_MODULE(_core, m) {
       .def_prop_ro("seconds_build", [](const HostGrid& g) { return g.build_stats().seconds; })
       .def_prop_ro("bvh_builds", [](const HostGrid& g) { return g.bvh_builds(); },
                    "full builds of the triangles' hierarchy so far (a refit after an update is not one)")
+      .def("_distance_field",
+           [](const HostGrid& g, bool dirty) {
+             int lo[3], dims[3];
+             std::vector<uint8_t> f = g.distance_field(dirty ? 1 : 0, lo, dims);
+             auto [out, owner] = owned_array<uint8_t>(f.size());
+             std::copy(f.begin(), f.end(), out);
+             return nb::make_tuple(std::vector<int>{lo[0], lo[1], lo[2]},
+                                   nb::ndarray<nb::numpy, uint8_t, nb::ndim<3>>(
+                                       out, {(size_t)dims[2], (size_t)dims[1], (size_t)dims[0]}, owner));
+           },
+           "dirty"_a = false,
+           "tests: (first cell, field[z, y, x]) of the empty-space distances (dirty: of the dirty cells)")
       .def_prop_ro("box", [](const HostGrid& g) {
         int lo[3], hi[3];
         g.box(lo, hi);
@@ -289,6 +301,24 @@ NB_MODULE(_core, m) {
         "Every ray against every triangle (rows of 9 floats) by the watertight test: hit_any one at a "
         "time (width 1), or the sweep's hit_any4 or hit_any8, four or eight triangles at once. For tests.");
   m.def("has_hit8", &has_hit8, "Whether the sweep tests eight triangles at once here (AVX2).");
+
+  m.def("grid_entries_lower_bound",
+        [](In<float, 3> vertices, In<int32_t, 3> faces, float cell_size) {
+          require_mesh(vertices, faces);
+          if (!(cell_size > 0) || !std::isfinite(cell_size))
+            throw std::invalid_argument("cell_size must be positive and finite");
+          const int64_t nf = (int64_t)faces.shape(0);
+          std::vector<float> tri(9 * (size_t)nf);
+          const float* v = vertices.data();
+          const int32_t* f = faces.data();
+          for (int64_t t = 0; t < nf; ++t)
+            for (int c = 0; c < 3; ++c)
+              for (int a = 0; a < 3; ++a) tri[9 * t + 3 * c + a] = v[3 * (size_t)f[3 * t + c] + a];
+          return entries_lower_bound(tri.data(), nf, cell_size);
+        },
+        "vertices"_a, "faces"_a, "cell_size"_a,
+        "At least how many (cell, triangle) entries a grid of the mesh holds at cell_size (what a build "
+        "checks before it counts them).");
 
   m.def("area_weighted_normals",
         [](In<double, 3> vertices, In<int32_t, 3> faces) {

@@ -48,7 +48,7 @@ void check_cell_size(V3 lo, V3 hi, float cell) {
   }
 }
 
-void check_entries_lower_bound(const float* tri, int64_t n_faces, float cell, size_t bytes_per_entry, bool moved) {
+double entries_lower_bound(const float* tri, int64_t n_faces, float cell) {
   // A triangle meets at least as many cells as its projection on the plane across its normal's
   // largest axis covers cell squares: every point of that projection lies in a column of cells
   // that holds a point of the triangle, and the cell holding it overlaps the triangle.
@@ -61,6 +61,11 @@ void check_entries_lower_bound(const float* tri, int64_t n_faces, float cell, si
     const double nx = uy * vz - uz * vy, ny = uz * vx - ux * vz, nz = ux * vy - uy * vx;
     lb += 0.5 * std::max(std::abs(nx), std::max(std::abs(ny), std::abs(nz))) * inv_area;
   }
+  return lb;
+}
+
+void check_entries_lower_bound(const float* tri, int64_t n_faces, float cell, size_t bytes_per_entry, bool moved) {
+  const double lb = entries_lower_bound(tri, n_faces, cell);
   const uint64_t at_least = lb >= 1.8e19 ? UINT64_MAX : (uint64_t)lb;
   if (at_least > 0xffffffffull)
     throw std::invalid_argument("grid would hold more than 2^32 entries (at least " + fmt_g((double)at_least) +
@@ -323,6 +328,13 @@ void HostGrid::refresh_distance(const int* lo, const int* hi, int threads) {
   for (int a = 0; a < 3; ++a) changed_dist_lo_[a] = r0[a], changed_dist_hi_[a] = r1[a];
 }
 
+// field_index(x, y, z, dims) as brick_row(y, z, dims) + brick_col(x): a row's part computed once
+static size_t brick_row(int y, int z, const int* dims) {
+  const size_t brick = ((size_t)(z >> 2) * (size_t)(dims[1] >> 2) + (size_t)(y >> 2)) * (size_t)(dims[0] >> 2);
+  return brick * 64 + (size_t)(((z & 3) << 4) | ((y & 3) << 2));
+}
+static size_t brick_col(int x) { return (size_t)(x >> 2) * 64 + (size_t)(x & 3); }
+
 void chessboard_transform(uint8_t* field, const int* dims, const int* r0, const int* r1, int threads) {
   const int K = kMaxSkip;
   int s0[3], s1[3], rd[3], sd[3];
@@ -333,65 +345,74 @@ void chessboard_transform(uint8_t* field, const int* dims, const int* r0, const 
     sd[a] = s1[a] - s0[a] + 1;
   }
   const int nx = dims[0], ny = dims[1], nz = dims[2];
-  auto occ = [&](int x, int y, int z) {
-    if (x < 0 || y < 0 || z < 0 || x >= nx || y >= ny || z >= nz) return true;
-    return field[field_index(x, y, z, dims)] == 0;
-  };
   const int nt = thread_count(threads);
-  // pass x: rows of S (y, z), cells of R along x
+  // Each pass along an axis e: d(c) = min over |k| < K of max(|k|, d'(c + k e)), whole rows at a
+  // time (every k, not only those below the running best: for k at or past it, max(k, .) leaves it
+  // unchanged; the rows' byte loops vectorize where a per-cell early exit did not, and that exit's
+  // loops had been 80% of a fine grid's build). A row outside the field counts as occupied (0).
+  const std::vector<uint8_t> zeros((size_t)rd[0], 0);
+  const int n_row = rd[0];  // a local: bytes stored through out may alias anything captured by reference
+  auto min_over_k = [n_row, K](uint8_t* __restrict out, const uint8_t* centre, auto row_at) {
+    std::copy(centre, centre + n_row, out);
+    for (int k = 1; k < K; ++k) {
+      const uint8_t* __restrict lo = row_at(-k);
+      const uint8_t* __restrict hi = row_at(k);
+      const uint8_t kk = (uint8_t)k;
+      for (int x = 0; x < n_row; ++x) out[x] = std::min(out[x], std::max(kk, std::min(lo[x], hi[x])));
+    }
+  };
   std::vector<uint8_t> d1((size_t)rd[0] * sd[1] * sd[2]);
-#pragma omp parallel for num_threads(nt) schedule(static) collapse(2)
-  for (int z = 0; z < sd[2]; ++z)
-    for (int y = 0; y < sd[1]; ++y) {
-        // two sweeps along the row: distance to the nearest occupied cell on either side
+  // pass x: rows of S (y, z), cells of R along x, from the row's occupancy (0 where occupied or
+  // outside the field, K where empty) by the same minimum over |k| < K as the passes after it
+#pragma omp parallel num_threads(nt)
+  {
+    std::vector<uint8_t> occ((size_t)n_row + 2 * (K - 1));
+#pragma omp for schedule(static) collapse(2)
+    for (int z = 0; z < sd[2]; ++z)
+      for (int y = 0; y < sd[1]; ++y) {
         const int Y = s0[1] + y, Z = s0[2] + z;
-        uint8_t* out = &d1[((size_t)z * sd[1] + y) * rd[0]];
-        const int x0 = std::max(r0[0] - K, 0) - 1, x1 = std::min(r1[0] + K, nx - 1) + 1;
-        int last = -1000000;
-        for (int X = x0; X <= x1; ++X) {
-          if (occ(X, Y, Z)) last = X;
-          if (X >= r0[0] && X <= r1[0]) out[X - r0[0]] = (uint8_t)std::min(K, X - last);
+        const size_t base = brick_row(Y, Z, dims);
+        for (int i = 0; i < (int)occ.size(); ++i) {
+          const int X = r0[0] - (K - 1) + i;
+          occ[i] = (X < 0 || X >= nx || field[base + brick_col(X)] == 0) ? 0 : (uint8_t)K;
         }
-        last = 1000000;
-        for (int X = x1; X >= x0; --X) {
-          if (occ(X, Y, Z)) last = X;
-          if (X >= r0[0] && X <= r1[0]) out[X - r0[0]] = (uint8_t)std::min((int)out[X - r0[0]], std::min(K, last - X));
-        }
+        const uint8_t* centre = occ.data() + (K - 1);
+        min_over_k(&d1[((size_t)z * sd[1] + y) * rd[0]], centre, [centre](int k) { return centre + k; });
       }
+  }
   // pass y
   std::vector<uint8_t> d2((size_t)rd[0] * rd[1] * sd[2]);
 #pragma omp parallel for num_threads(nt) schedule(static) collapse(2)
   for (int z = 0; z < sd[2]; ++z)
-    for (int y = 0; y < rd[1]; ++y)
-      for (int x = 0; x < rd[0]; ++x) {
-        const int Y = r0[1] + y;
-        auto at = [&](int yy) -> int {  // yy in field coordinates
-          if (yy < 0 || yy >= ny) return 0;
-          return d1[((size_t)z * sd[1] + (yy - s0[1])) * rd[0] + x];
-        };
-        int best = at(Y);
-        for (int k = 1; k < best; ++k) best = std::min(best, std::max(k, std::min(at(Y - k), at(Y + k))));
-        d2[((size_t)z * rd[1] + y) * rd[0] + x] = (uint8_t)best;
-      }
+    for (int y = 0; y < rd[1]; ++y) {
+      const int Y = r0[1] + y;
+      auto row = [&](int k) -> const uint8_t* {  // row Y + k of d1, in field coordinates
+        const int yy = Y + k;
+        if (yy < 0 || yy >= ny) return zeros.data();
+        return &d1[((size_t)z * sd[1] + (yy - s0[1])) * rd[0]];
+      };
+      min_over_k(&d2[((size_t)z * rd[1] + y) * rd[0]], row(0), row);
+    }
   // pass z, into the field
   std::vector<uint8_t> d3((size_t)rd[0] * rd[1] * rd[2]);
 #pragma omp parallel for num_threads(nt) schedule(static) collapse(2)
   for (int z = 0; z < rd[2]; ++z)
-    for (int y = 0; y < rd[1]; ++y)
-      for (int x = 0; x < rd[0]; ++x) {
-        const int Z = r0[2] + z;
-        auto at = [&](int zz) -> int {
-          if (zz < 0 || zz >= nz) return 0;
-          return d2[((size_t)(zz - s0[2]) * rd[1] + y) * rd[0] + x];
-        };
-        int best = at(Z);
-        for (int k = 1; k < best; ++k) best = std::min(best, std::max(k, std::min(at(Z - k), at(Z + k))));
-        d3[((size_t)z * rd[1] + y) * rd[0] + x] = (uint8_t)best;
-      }
+    for (int y = 0; y < rd[1]; ++y) {
+      const int Z = r0[2] + z;
+      auto row = [&](int k) -> const uint8_t* {  // layer Z + k of d2, row y
+        const int zz = Z + k;
+        if (zz < 0 || zz >= nz) return zeros.data();
+        return &d2[((size_t)(zz - s0[2]) * rd[1] + y) * rd[0]];
+      };
+      min_over_k(&d3[((size_t)z * rd[1] + y) * rd[0]], row(0), row);
+    }
+#pragma omp parallel for num_threads(nt) schedule(static) collapse(2)
   for (int z = 0; z < rd[2]; ++z)
-    for (int y = 0; y < rd[1]; ++y)
-      for (int x = 0; x < rd[0]; ++x)
-        field[field_index(r0[0] + x, r0[1] + y, r0[2] + z, dims)] = d3[((size_t)z * rd[1] + y) * rd[0] + x];
+    for (int y = 0; y < rd[1]; ++y) {
+      const size_t base = brick_row(r0[1] + y, r0[2] + z, dims);
+      const uint8_t* in = &d3[((size_t)z * rd[1] + y) * rd[0]];
+      for (int x = 0, X = r0[0]; x < n_row; ++x, ++X) field[base + brick_col(X)] = in[x];
+    }
 }
 
 void HostGrid::refuse_if_broken() const {
@@ -878,6 +899,18 @@ void HostGrid::bound_dirty() {
   }
   for (int a = 0; a < 3; ++a) dsc_[a] = c[a];
   dsr_ = r;
+}
+
+std::vector<uint8_t> HostGrid::distance_field(int which, int* lo, int* dims) const {
+  const std::vector<uint8_t>& f = which == 0 ? dist_ : dirty_dist_;
+  const int* o = which == 0 ? olo_ : dolo_;
+  const int* d = which == 0 ? odims_ : ddims_;
+  for (int a = 0; a < 3; ++a) lo[a] = o[a], dims[a] = f.empty() ? 0 : d[a];
+  std::vector<uint8_t> out(f.empty() ? 0 : (size_t)d[0] * d[1] * d[2]);
+  for (int z = 0; z < dims[2]; ++z)
+    for (int y = 0; y < dims[1]; ++y)
+      for (int x = 0; x < dims[0]; ++x) out[((size_t)z * d[1] + y) * d[0] + x] = f[field_index(x, y, z, d)];
+  return out;
 }
 
 void HostGrid::build_dirty_distance(int threads) {

@@ -110,6 +110,9 @@ class HostGrid {
   // allocation there would (the memory checks run before that point; a vector's reallocation or
   // the table's rebuild can still fail after it).
   void fail_next_update() { fail_next_update_ = true; }
+  // For the tests: a distance field out of its bricks, in (z, y, x) order, its first cell at lo;
+  // which 0: the occupied cells' field, 1: the dirty cells'. Empty where the grid keeps none.
+  std::vector<uint8_t> distance_field(int which, int* lo, int* dims) const;
   bool broken() const { return broken_; }
 
  private:
@@ -193,6 +196,9 @@ float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi);
 // 2^32 entries or more (the lists are indexed in 32 bits).
 void check_cell_size(V3 lo, V3 hi, float cell);
 void check_entry_count(uint64_t n_entries);
+// At least how many (cell, triangle) entries a grid of these triangles (F x 9 floats) holds at
+// this cell size.
+double entries_lower_bound(const float* tri, int64_t n_faces, float cell);
 // Before a grid's count, which takes as long as the entries are many: a lower bound on them, and
 // check_entry_count and the memory check on it (the message says "at least"), so that a cell far
 // too fine for the triangles is refused at once instead of after minutes of counting. `moved`: the
