@@ -307,14 +307,7 @@ NB_MODULE(_core, m) {
           require_mesh(vertices, faces);
           if (!(cell_size > 0) || !std::isfinite(cell_size))
             throw std::invalid_argument("cell_size must be positive and finite");
-          const int64_t nf = (int64_t)faces.shape(0);
-          std::vector<float> tri(9 * (size_t)nf);
-          const float* v = vertices.data();
-          const int32_t* f = faces.data();
-          for (int64_t t = 0; t < nf; ++t)
-            for (int c = 0; c < 3; ++c)
-              for (int a = 0; a < 3; ++a) tri[9 * t + 3 * c + a] = v[3 * (size_t)f[3 * t + c] + a];
-          return entries_lower_bound(tri.data(), nf, cell_size);
+          return entries_lower_bound(vertices.data(), faces.data(), (int64_t)faces.shape(0), cell_size);
         },
         "vertices"_a, "faces"_a, "cell_size"_a,
         "At least how many (cell, triangle) entries a grid of the mesh holds at cell_size (what a build "

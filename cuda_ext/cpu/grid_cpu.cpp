@@ -48,18 +48,40 @@ void check_cell_size(V3 lo, V3 hi, float cell) {
   }
 }
 
+namespace {
+
+// Triangle t's corners as nine floats (the layout of tri_), copied from the vertices.
+inline void gather_corners(const float* verts, const int32_t* faces, int64_t t, float* out) {
+  for (int c = 0; c < 3; ++c)
+    for (int a = 0; a < 3; ++a) out[3 * c + a] = verts[3 * (size_t)faces[3 * t + c] + a];
+}
+
+}  // namespace
+
+// A triangle (9 floats) meets at least as many cells as its projection on the plane across its
+// normal's largest axis covers cell squares: every point of that projection lies in a column of
+// cells that holds a point of the triangle, and the cell holding it overlaps the triangle.
+static double cells_lower_bound(const float* p, double inv_area) {
+  const double ux = (double)p[3] - p[0], uy = (double)p[4] - p[1], uz = (double)p[5] - p[2];
+  const double vx = (double)p[6] - p[0], vy = (double)p[7] - p[1], vz = (double)p[8] - p[2];
+  const double nx = uy * vz - uz * vy, ny = uz * vx - ux * vz, nz = ux * vy - uy * vx;
+  return 0.5 * std::max(std::abs(nx), std::max(std::abs(ny), std::abs(nz))) * inv_area;
+}
+
 double entries_lower_bound(const float* tri, int64_t n_faces, float cell) {
-  // A triangle meets at least as many cells as its projection on the plane across its normal's
-  // largest axis covers cell squares: every point of that projection lies in a column of cells
-  // that holds a point of the triangle, and the cell holding it overlaps the triangle.
+  const double inv_area = 1.0 / ((double)cell * (double)cell);
+  double lb = 0.0;
+  for (int64_t t = 0; t < n_faces; ++t) lb += cells_lower_bound(tri + 9 * t, inv_area);
+  return lb;
+}
+
+double entries_lower_bound(const float* verts, const int32_t* faces, int64_t n_faces, float cell) {
   const double inv_area = 1.0 / ((double)cell * (double)cell);
   double lb = 0.0;
   for (int64_t t = 0; t < n_faces; ++t) {
-    const float* p = tri + 9 * t;
-    const double ux = (double)p[3] - p[0], uy = (double)p[4] - p[1], uz = (double)p[5] - p[2];
-    const double vx = (double)p[6] - p[0], vy = (double)p[7] - p[1], vz = (double)p[8] - p[2];
-    const double nx = uy * vz - uz * vy, ny = uz * vx - ux * vz, nz = ux * vy - uy * vx;
-    lb += 0.5 * std::max(std::abs(nx), std::max(std::abs(ny), std::abs(nz))) * inv_area;
+    float p[9];
+    gather_corners(verts, faces, t, p);
+    lb += cells_lower_bound(p, inv_area);
   }
   return lb;
 }
@@ -120,16 +142,6 @@ float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi) {
   if (!(cell > 0)) cell = 1.0;
   return (float)cell;
 }
-
-namespace {
-
-// Triangle t's corners as nine floats (the layout of tri_), copied from the vertices.
-inline void gather_corners(const float* verts, const int32_t* faces, int64_t t, float* out) {
-  for (int c = 0; c < 3; ++c)
-    for (int a = 0; a < 3; ++a) out[3 * c + a] = verts[3 * (size_t)faces[3 * t + c] + a];
-}
-
-}  // namespace
 
 void HostGrid::fill_triangles(int threads) {
 #pragma omp parallel for num_threads(thread_count(threads)) schedule(static)

@@ -199,6 +199,8 @@ void check_entry_count(uint64_t n_entries);
 // At least how many (cell, triangle) entries a grid of these triangles (F x 9 floats) holds at
 // this cell size.
 double entries_lower_bound(const float* tri, int64_t n_faces, float cell);
+// The same of an indexed mesh (vertices V x 3, faces F x 3, indices in range).
+double entries_lower_bound(const float* verts, const int32_t* faces, int64_t n_faces, float cell);
 // Before a grid's count, which takes as long as the entries are many: a lower bound on them, and
 // check_entry_count and the memory check on it (the message says "at least"), so that a cell far
 // too fine for the triangles is refused at once instead of after minutes of counting. `moved`: the
