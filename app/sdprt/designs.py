@@ -236,6 +236,7 @@ def residuals(points, t_max: int, weights=None) -> np.ndarray:
     if np.any(off):
         k = int(np.argmax(off))
         raise ValueError(f"points must be unit vectors: point {k} has norm {norms[k]:.9g}")
+    # the harmonics are the unit sphere's: points within UNIT_TOL of it are put on it to rounding
     pts = pts / norms[:, None]
     z = pts[:, 2].copy()
     # the real and imaginary parts as two rows: the recurrence's coefficients are real
