@@ -340,13 +340,6 @@ void HostGrid::refresh_distance(const int* lo, const int* hi, int threads) {
   for (int a = 0; a < 3; ++a) changed_dist_lo_[a] = r0[a], changed_dist_hi_[a] = r1[a];
 }
 
-// field_index(x, y, z, dims) as brick_row(y, z, dims) + brick_col(x): a row's part computed once
-static size_t brick_row(int y, int z, const int* dims) {
-  const size_t brick = ((size_t)(z >> 2) * (size_t)(dims[1] >> 2) + (size_t)(y >> 2)) * (size_t)(dims[0] >> 2);
-  return brick * 64 + (size_t)(((z & 3) << 4) | ((y & 3) << 2));
-}
-static size_t brick_col(int x) { return (size_t)(x >> 2) * 64 + (size_t)(x & 3); }
-
 void chessboard_transform(uint8_t* field, const int* dims, const int* r0, const int* r1, int threads) {
   const int K = kMaxSkip;
   int s0[3], s1[3], rd[3], sd[3];

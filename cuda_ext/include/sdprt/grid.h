@@ -47,11 +47,14 @@ constexpr int kMaxSkip = 8;  // cap of the distance field
 // The field is stored in 4x4x4 bricks of one byte a cell: one cache line holds a brick, so a ray
 // finds the next cells it visits, whatever its direction, mostly in the line it already has.
 // Field dimensions are multiples of 4.
-SDPRT_HD size_t field_index(int x, int y, int z, const int* dims) {
-  const size_t bx = (size_t)(x >> 2), by = (size_t)(y >> 2), bz = (size_t)(z >> 2);
-  const size_t brick = (bz * (size_t)(dims[1] >> 2) + by) * (size_t)(dims[0] >> 2) + bx;
-  return brick * 64 + (size_t)(((z & 3) << 4) | ((y & 3) << 2) | (x & 3));
+// The index splits into a row's part and a cell's part along the row, so that a pass along x
+// computes the row's once.
+SDPRT_HD size_t brick_row(int y, int z, const int* dims) {
+  const size_t brick = ((size_t)(z >> 2) * (size_t)(dims[1] >> 2) + (size_t)(y >> 2)) * (size_t)(dims[0] >> 2);
+  return brick * 64 + (size_t)(((z & 3) << 4) | ((y & 3) << 2));
 }
+SDPRT_HD size_t brick_col(int x) { return (size_t)(x >> 2) * 64 + (size_t)(x & 3); }
+SDPRT_HD size_t field_index(int x, int y, int z, const int* dims) { return brick_row(y, z, dims) + brick_col(x); }
 
 SDPRT_HD int empty_distance(const GridView& g, int x, int y, int z) {
   if (!g.dist) return 0;
