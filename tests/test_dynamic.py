@@ -477,6 +477,56 @@ def test_grid_updates_of_the_same_triangles_bin_as_the_first_time():
         assert np.array_equal(bits, fresh), f"step {step} ({name})"
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_an_update_moving_most_cells_of_a_fine_grid_keeps_a_fresh_builds_cells(threads):
+    # Forty triangles of about a fifth of the box at a cell of 1/200 of it, all moved two cells at
+    # every step: they leave and enter tens of thousands of cells, most of them new to the table,
+    # so updates grow the table (the fresh cells claim their slots in parallel) and then compact
+    # its pool, dropping the cells they emptied. Two still specks at the box's corners fix the
+    # grid's origin, so a fresh grid of any state bins on the same cells as the updated one: the
+    # same entries and bits, and the dirty cells are the cells of the old and new triangles
+    # together. (The table keeps the cells it emptied until it compacts, so occupied_cells only
+    # bounds a fresh grid's, and falls when it compacts.)
+    from sdprt import _core
+    from sdprt import visibility as V
+
+    rng = np.random.default_rng(7)
+    k = 40
+    centre = rng.uniform(0.3, 0.6, (k, 1, 3))
+    movers = (centre + 0.1 * rng.uniform(-1, 1, (k, 3, 3))).reshape(-1, 3)
+    specks = np.float32([[0, 0, 0], [1e-3, 0, 0], [0, 1e-3, 0], [1, 1, 1], [1 - 1e-3, 1, 1], [1, 1 - 1e-3, 1]])
+
+    def soup(*parts):
+        v = np.concatenate([specks, *parts]).astype(np.float32)
+        return v, np.arange(len(v), dtype=np.int32).reshape(-1, 3)
+
+    cell = 1.0 / 200
+    shift = np.float32([0.01, 0.007, 0.008])  # about two cells: most cells entered are new
+    v, f = soup(movers)
+    g = _core.Grid(v, f, None, cell, threads)
+    specks_alone = _core.Grid(*soup(), None, cell, threads).occupied_cells
+    x, _ = designs.load(5)
+    W = V.words_per_vertex(len(x))
+    n = np.tile(np.float64([0.0, 0.0, 1.0]), (len(v), 1))
+    occupied = [g.occupied_cells]
+    for step in range(1, 7):
+        v, _ = soup(movers + step * shift)
+        g.update(v, threads)
+        occupied.append(g.occupied_cells)
+        fresh = _core.Grid(v, f, None, cell, threads)
+        assert g.entries == fresh.entries and g.occupied_cells >= fresh.occupied_cells, f"step {step}"
+        both = _core.Grid(*soup(movers + (step - 1) * shift, movers + step * shift), None, cell, threads)
+        assert g.dirty_cells == both.occupied_cells - specks_alone, f"step {step}"
+        bits = np.zeros((len(v), W), np.uint32)
+        want = np.zeros_like(bits)
+        _core.trace(g, v, n, x, bits, 0, len(v), np.inf, V.offset_scale(v), None, None, "grid", threads, None)
+        _core.trace(fresh, v, n, x, want, 0, len(v), np.inf, V.offset_scale(v), None, None, "grid", threads, None)
+        assert np.array_equal(bits, want), f"step {step}"
+    grew = sum(b > a for a, b in zip(occupied, occupied[1:]))
+    compacted = sum(b < a for a, b in zip(occupied, occupied[1:]))
+    assert grew and compacted and g._table_rebuilds >= 2, (occupied, g._table_rebuilds)
+
+
 def _assert_unchanged_and_traces_like_fresh(g, entries, cells, a, f, n, x):
     # a refused update leaves the grid whole: its counts as before, and the bits of a fresh grid
     from sdprt import _core

@@ -222,6 +222,8 @@ NB_MODULE(_core, m) {
       .def_prop_ro("seconds_build", [](const HostGrid& g) { return g.build_stats().seconds; })
       .def_prop_ro("bvh_builds", [](const HostGrid& g) { return g.bvh_builds(); },
                    "full builds of the triangles' hierarchy so far (a refit after an update is not one)")
+      .def_prop_ro("_table_rebuilds", &HostGrid::table_rebuilds,
+                   "updates so far that re-laid the cell table (grown past half full, or its pool compacted)")
       .def("_distance_field",
            [](const HostGrid& g, bool dirty) {
              int lo[3], dims[3];

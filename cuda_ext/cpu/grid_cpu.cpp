@@ -536,25 +536,11 @@ void HostGrid::box(int* lo, int* hi) const {
   for (int a = 0; a < 3; ++a) lo[a] = lo_[a], hi[a] = hi_[a];
 }
 
-int64_t HostGrid::insert_key(uint64_t key) {
-  int xyz[3];
-  key_cell(key, xyz);
-  uint32_t h = cell_hash(xyz[0], xyz[1], xyz[2]) & mask_;
-  for (;;) {
-    if (keys_[h] == key) return h;
-    if (keys_[h] == kEmptyKey) {
-      keys_[h] = key;
-      start_[h] = (uint32_t)pool_.size();
-      count_[h] = cap_[h] = 0;
-      ++n_cells_;
-      return h;
-    }
-    h = (h + 1) & mask_;
-  }
-}
-
-void HostGrid::rebuild_table(size_t min_cells) {
-  // grow the table and compact the pool; cell contents are unchanged
+void HostGrid::rebuild_table(size_t min_cells, int threads) {
+  // grow the table and compact the pool; cell contents are unchanged. The lists keep their order
+  // of old slots; each key claims its new slot by compare-and-swap, as a build fills its table.
+  const int nt = thread_count(threads);
+  ++table_rebuilds_;
   std::vector<uint64_t> ok;
   std::vector<uint32_t> os, oc;
   ok.swap(keys_);
@@ -562,18 +548,36 @@ void HostGrid::rebuild_table(size_t min_cells) {
   oc.swap(count_);
   std::vector<uint32_t> old_pool;
   old_pool.swap(pool_);
+  const int64_t n_old = (int64_t)ok.size();
+  std::vector<uint64_t> at(n_old + 1, 0);  // where each old slot's list goes
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t s = 0; s < n_old; ++s) at[s + 1] = ok[s] == kEmptyKey ? 0 : oc[s];
+  uint64_t cells = 0;
+  for (int64_t s = 0; s < n_old; ++s) {
+    cells += at[s + 1] > 0;
+    at[s + 1] += at[s];
+  }
   mask_ = (uint32_t)(next_pow2(2 * min_cells + 1) - 1);
   keys_.assign((size_t)mask_ + 1, kEmptyKey);
   start_.assign((size_t)mask_ + 1, 0);
   count_.assign((size_t)mask_ + 1, 0);
   cap_.assign((size_t)mask_ + 1, 0);
-  n_cells_ = 0;
-  for (size_t s = 0; s < ok.size(); ++s) {
+  pool_.resize(at[n_old]);
+  n_cells_ = cells;
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t s = 0; s < n_old; ++s) {
     if (ok[s] == kEmptyKey || oc[s] == 0) continue;
-    const int64_t h = insert_key(ok[s]);
-    start_[h] = (uint32_t)pool_.size();
+    int xyz[3];
+    key_cell(ok[s], xyz);
+    uint32_t h = cell_hash(xyz[0], xyz[1], xyz[2]) & mask_;
+    for (;;) {
+      uint64_t expected = kEmptyKey;
+      if (__atomic_compare_exchange_n(&keys_[h], &expected, ok[s], false, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) break;
+      h = (h + 1) & mask_;
+    }
+    start_[h] = (uint32_t)at[s];
     count_[h] = cap_[h] = oc[s];
-    pool_.insert(pool_.end(), old_pool.begin() + os[s], old_pool.begin() + os[s] + oc[s]);
+    std::copy(old_pool.begin() + os[s], old_pool.begin() + os[s] + oc[s], pool_.begin() + at[s]);
   }
 }
 
@@ -584,6 +588,16 @@ const HostBvh& HostGrid::bvh(int threads) const {
     bvh_ready_ = true;
   }
   return bvh_;
+}
+
+// The slot where a key's probe starts, asked for ahead of its use: the loops over an update's
+// dirty cells look up or claim slots spread over the table by the hash, and wait on memory.
+constexpr size_t kProbeLead = 16;
+inline void prefetch_home(const std::vector<uint64_t>& table, uint32_t mask, const std::vector<uint64_t>& keys, size_t c) {
+  if (c >= keys.size()) return;
+  int xyz[3];
+  key_cell(keys[c], xyz);
+  __builtin_prefetch(&table[cell_hash(xyz[0], xyz[1], xyz[2]) & mask]);
 }
 
 int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads) {
@@ -619,8 +633,10 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   // (cell, triangle) pairs of the moved triangles with corners corners_of(i), each binned within
   // the cell range range_of(i): per-triangle counts, prefix sums, then the pairs
   auto bin = [&](auto corners_of, auto range_of) {
+    // dynamic: a few large triangles can hold most of the cells (40 triangles over 2.5M cells:
+    // 0.8 s a pass statically scheduled on two threads, 0.45 s so)
     std::vector<uint64_t> off(m + 1, 0);
-#pragma omp parallel for num_threads(nt) schedule(static)
+#pragma omp parallel for num_threads(nt) schedule(dynamic, 1)
     for (int64_t i = 0; i < m; ++i) {
       const float* p = corners_of(i);
       const int* r = range_of(i);
@@ -631,7 +647,7 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     require_memory(off[m] * sizeof(KeyTri), "the cells of " + std::to_string(m) + " moved triangles (" +
                    std::to_string(off[m]) + " (cell, triangle) entries)", "choose a larger cell size");
     std::vector<KeyTri> pairs(off[m]);
-#pragma omp parallel for num_threads(nt) schedule(static)
+#pragma omp parallel for num_threads(nt) schedule(dynamic, 1)
     for (int64_t i = 0; i < m; ++i) {
       const uint32_t t = (uint32_t)moved[i];
       const float* p = corners_of(i);
@@ -692,9 +708,11 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   size_t fresh = 0;  // cells that have no slot yet
   {
     uint64_t kept = 0;
-    for (uint64_t k : dirty_keys) {
+#pragma omp parallel for num_threads(nt) schedule(static) reduction(+ : kept, fresh)
+    for (size_t c = 0; c < dirty_keys.size(); ++c) {
+      prefetch_home(keys_, mask_, dirty_keys, c + kProbeLead);
       int xyz[3];
-      key_cell(k, xyz);
+      key_cell(dirty_keys[c], xyz);
       const int64_t sl = find_slot(keys_.data(), mask_, xyz[0], xyz[1], xyz[2]);
       if (sl >= 0) kept += count_[sl];
       else ++fresh;
@@ -739,11 +757,35 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   // cells entered for the first time get a slot (grow the table past half full; the cells that
   // have one already do not count, or most updates of a small grid re-laid its table)
   if (2 * (n_cells_ + fresh) > (uint64_t)mask_ + 1) {
-    rebuild_table(n_cells_ + fresh);
+    rebuild_table(n_cells_ + fresh, threads);
     relaid = true;
   }
+  // the cells' slots, in parallel: a cell not in the table yet claims a slot by compare-and-swap
+  // (as a build fills its table; the dirty keys are distinct, so each claims one)
   std::vector<int64_t> slot(dirty_keys_.size());
-  for (size_t c = 0; c < dirty_keys_.size(); ++c) slot[c] = insert_key(dirty_keys_[c]);
+  uint64_t added = 0;
+  const uint32_t fresh_start = (uint32_t)pool_.size();
+#pragma omp parallel for num_threads(nt) schedule(static) reduction(+ : added)
+  for (int64_t c = 0; c < (int64_t)dirty_keys_.size(); ++c) {
+    prefetch_home(keys_, mask_, dirty_keys_, c + kProbeLead);
+    const uint64_t key = dirty_keys_[c];
+    int xyz[3];
+    key_cell(key, xyz);
+    uint32_t h = cell_hash(xyz[0], xyz[1], xyz[2]) & mask_;
+    for (;;) {
+      uint64_t expected = kEmptyKey;
+      if (__atomic_compare_exchange_n(&keys_[h], &expected, key, false, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) {
+        start_[h] = fresh_start;
+        count_[h] = cap_[h] = 0;
+        ++added;
+        break;
+      }
+      if (expected == key) break;
+      h = (h + 1) & mask_;
+    }
+    slot[c] = h;
+  }
+  n_cells_ += added;
 
   // per dirty cell: its new list = old list without the removed triangles, plus the inserted ones
   const size_t nd = dirty_keys_.size();
@@ -759,10 +801,20 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     rb[nd] = i;
     ib[nd] = j;
   }
+  // The slots are spread over the table by the hash, so these loops wait on memory: ask for the
+  // slot kSlotLead cells ahead while this one is worked on.
+  constexpr int64_t kSlotLead = 16;
+  auto prefetch_slot = [&](const std::vector<int64_t>& sl, int64_t c, size_t n) {
+    if (c >= (int64_t)n) return;
+    __builtin_prefetch(&count_[sl[c]]);
+    __builtin_prefetch(&start_[sl[c]]);
+    __builtin_prefetch(&cap_[sl[c]]);
+  };
   std::vector<uint32_t> new_count(nd);
   std::vector<uint64_t> grow(nd + 1, 0);
 #pragma omp parallel for num_threads(nt) schedule(dynamic, 64)
   for (int64_t c = 0; c < (int64_t)nd; ++c) {
+    prefetch_slot(slot, c + kSlotLead, nd);
     const int64_t s = slot[c];
     const uint32_t kept = count_[s] - (uint32_t)(rb[c + 1] - rb[c]);
     new_count[c] = kept + (uint32_t)(ib[c + 1] - ib[c]);
@@ -773,25 +825,29 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   // within the bound checked before the grid changed (a guard: it cannot fire)
   check_entry_count(base + grow[nd]);
   pool_.resize(base + grow[nd]);
-#pragma omp parallel for num_threads(nt) schedule(dynamic, 64)
-  for (int64_t c = 0; c < (int64_t)nd; ++c) {
-    const int64_t s = slot[c];
-    std::vector<uint32_t> list;
-    list.reserve(new_count[c]);
-    const KeyTri* r0 = rem.data() + rb[c];
-    const KeyTri* r1 = rem.data() + rb[c + 1];
-    for (uint32_t i = 0; i < count_[s]; ++i) {
-      const uint32_t t = pool_[start_[s] + i];
-      const bool removed = std::binary_search(r0, r1, KeyTri{dirty_keys_[c], t});
-      if (!removed) list.push_back(t);
+#pragma omp parallel num_threads(nt)
+  {
+    std::vector<uint32_t> list;  // one per thread, not one per cell
+#pragma omp for schedule(dynamic, 64)
+    for (int64_t c = 0; c < (int64_t)nd; ++c) {
+      prefetch_slot(slot, c + kSlotLead, nd);
+      const int64_t s = slot[c];
+      list.clear();
+      const KeyTri* r0 = rem.data() + rb[c];
+      const KeyTri* r1 = rem.data() + rb[c + 1];
+      for (uint32_t i = 0; i < count_[s]; ++i) {
+        const uint32_t t = pool_[start_[s] + i];
+        const bool removed = std::binary_search(r0, r1, KeyTri{dirty_keys_[c], t});
+        if (!removed) list.push_back(t);
+      }
+      for (size_t j = ib[c]; j < ib[c + 1]; ++j) list.push_back(ins[j].tri);
+      if (list.size() > cap_[s]) {
+        start_[s] = (uint32_t)(base + grow[c]);
+        cap_[s] = (uint32_t)(grow[c + 1] - grow[c]);
+      }
+      std::copy(list.begin(), list.end(), pool_.begin() + start_[s]);
+      count_[s] = (uint32_t)list.size();
     }
-    for (size_t j = ib[c]; j < ib[c + 1]; ++j) list.push_back(ins[j].tri);
-    if (list.size() > cap_[s]) {
-      start_[s] = (uint32_t)(base + grow[c]);
-      cap_[s] = (uint32_t)(grow[c + 1] - grow[c]);
-    }
-    std::copy(list.begin(), list.end(), pool_.begin() + start_[s]);
-    count_[s] = (uint32_t)list.size();
   }
   for (int64_t i = 0; i < m; ++i) {
     int* o = tri_range_.data() + 6 * (size_t)moved[i];
@@ -819,7 +875,7 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     changed_dist_ = any;
   }
   if (pool_.size() > 4 * (size_t)stats_.entries + (1u << 16)) {
-    rebuild_table(n_cells_);
+    rebuild_table(n_cells_, threads);
     stats_.entries = pool_.size();
     relaid = true;
   }
@@ -836,18 +892,27 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   // with, per cell, the moved triangles that entered it (ins is sorted by cell): an open ray of a
   // receiver that stayed can only be blocked now by one of these (trace.h, blocked_by_moved)
   dirty_pool_.resize(ins.size());
-  for (size_t j = 0; j < ins.size(); ++j) dirty_pool_[j] = ins[j].tri;
-  for (int a = 0; a < 3; ++a) dlo_[a] = INT32_MAX, dhi_[a] = INT32_MIN;
-  for (size_t c = 0; c < nd; ++c) {
+#pragma omp parallel for num_threads(nt) schedule(static)
+  for (int64_t j = 0; j < (int64_t)ins.size(); ++j) dirty_pool_[j] = ins[j].tri;
+  // each cell inserted once, its slot claimed by compare-and-swap (as a build fills its table)
+  int dlo[3] = {INT32_MAX, INT32_MAX, INT32_MAX}, dhi[3] = {INT32_MIN, INT32_MIN, INT32_MIN};
+#pragma omp parallel for num_threads(nt) schedule(static) reduction(min : dlo[:3]) reduction(max : dhi[:3])
+  for (int64_t c = 0; c < (int64_t)nd; ++c) {
+    prefetch_home(dirty_table_, dirty_mask_, dirty_keys_, c + kProbeLead);
+    const uint64_t key = dirty_keys_[c];
     int xyz[3];
-    key_cell(dirty_keys_[c], xyz);
+    key_cell(key, xyz);
     uint32_t h = cell_hash(xyz[0], xyz[1], xyz[2]) & dirty_mask_;
-    while (dirty_table_[h] != kEmptyKey) h = (h + 1) & dirty_mask_;
-    dirty_table_[h] = dirty_keys_[c];
+    for (;;) {
+      uint64_t expected = kEmptyKey;
+      if (__atomic_compare_exchange_n(&dirty_table_[h], &expected, key, false, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) break;
+      h = (h + 1) & dirty_mask_;
+    }
     dirty_start_[h] = (uint32_t)ib[c];
     dirty_count_[h] = (uint32_t)(ib[c + 1] - ib[c]);
-    for (int a = 0; a < 3; ++a) dlo_[a] = std::min(dlo_[a], xyz[a]), dhi_[a] = std::max(dhi_[a], xyz[a]);
+    for (int a = 0; a < 3; ++a) dlo[a] = std::min(dlo[a], xyz[a]), dhi[a] = std::max(dhi[a], xyz[a]);
   }
+  for (int a = 0; a < 3; ++a) dlo_[a] = dlo[a], dhi_[a] = dhi[a];
   build_dirty_distance(threads);
   bound_dirty();
   unfinished.done = true;

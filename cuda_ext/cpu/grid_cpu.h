@@ -74,6 +74,7 @@ class HostGrid {
   // on first use after a build or an update that moved something. Ask outside parallel regions.
   const HostBvh& bvh(int threads) const;
   int64_t bvh_builds() const { return bvh_.builds(); }
+  int64_t table_rebuilds() const { return table_rebuilds_; }  // updates that re-laid the table (grown or compacted)
 
   // The triangles the last update moved, as they are now (old = false) or as they were before it:
   // their corners (9 floats each, in triangle order), objects (nullptr: one object) and hierarchy.
@@ -121,8 +122,8 @@ class HostGrid {
   void refuse_if_broken() const;
   bool broken_ = false, fail_next_update_ = false;
   void fill_triangles(int threads);  // tri_ from verts_ and faces_
-  void rebuild_table(size_t min_cells);
-  int64_t insert_key(uint64_t key);  // slot of key, created if absent (single-threaded use)
+  void rebuild_table(size_t min_cells, int threads);
+  int64_t table_rebuilds_ = 0;
   void build_distance();
   // Recompute the distance field over the cells [lo, hi] (clipped to the field).
   void refresh_distance(const int* lo, const int* hi, int threads);
