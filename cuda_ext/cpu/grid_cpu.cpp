@@ -143,6 +143,37 @@ float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi) {
   return (float)cell;
 }
 
+// The slot of `key` in an open-addressing table that several threads fill at once: its own when
+// it is there already, else the first empty slot along its probe, claimed by compare-and-swap
+// (*claimed says which). The layout then depends on the threads; no lookup's answer does.
+inline uint32_t claim_slot(std::vector<uint64_t>& table, uint32_t mask, uint64_t key, bool* claimed) {
+  int xyz[3];
+  key_cell(key, xyz);
+  uint32_t h = cell_hash(xyz[0], xyz[1], xyz[2]) & mask;
+  for (;;) {
+    uint64_t expected = kEmptyKey;
+    if (__atomic_compare_exchange_n(&table[h], &expected, key, false, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) {
+      *claimed = true;
+      return h;
+    }
+    if (expected == key) {
+      *claimed = false;
+      return h;
+    }
+    h = (h + 1) & mask;
+  }
+}
+
+// The slot where a key's probe starts, asked for ahead of its use: the loops over an update's
+// dirty cells look up or claim slots spread over the table by the hash, and wait on memory.
+constexpr size_t kProbeLead = 16;
+inline void prefetch_home(const std::vector<uint64_t>& table, uint32_t mask, const std::vector<uint64_t>& keys, size_t c) {
+  if (c >= keys.size()) return;
+  int xyz[3];
+  key_cell(keys[c], xyz);
+  __builtin_prefetch(&table[cell_hash(xyz[0], xyz[1], xyz[2]) & mask]);
+}
+
 void HostGrid::fill_triangles(int threads) {
 #pragma omp parallel for num_threads(thread_count(threads)) schedule(static)
   for (int64_t t = 0; t < n_faces_; ++t) gather_corners(verts_.data(), faces_.data(), t, tri_.data() + 9 * t);
@@ -254,18 +285,11 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   pool_.resize(n_entries);
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int64_t i = 0; i < (int64_t)n_entries; ++i) pool_[i] = pairs[i].tri;
-  // lock-free insertion: each key is inserted once, a slot is claimed by compare-and-swap
+  // lock-free insertion: each key is inserted once
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int64_t c = 0; c < (int64_t)n_cells; ++c) {
-    const uint64_t key = pairs[run_begin[c]].key;
-    int xyz[3];
-    key_cell(key, xyz);
-    uint32_t h = cell_hash(xyz[0], xyz[1], xyz[2]) & mask_;
-    for (;;) {
-      uint64_t expected = kEmptyKey;
-      if (__atomic_compare_exchange_n(&keys_[h], &expected, key, false, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) break;
-      h = (h + 1) & mask_;
-    }
+    bool claimed;
+    const uint32_t h = claim_slot(keys_, mask_, pairs[run_begin[c]].key, &claimed);
     start_[h] = (uint32_t)run_begin[c];
     count_[h] = cap_[h] = (uint32_t)(run_begin[c + 1] - run_begin[c]);
   }
@@ -538,7 +562,7 @@ void HostGrid::box(int* lo, int* hi) const {
 
 void HostGrid::rebuild_table(size_t min_cells, int threads) {
   // grow the table and compact the pool; cell contents are unchanged. The lists keep their order
-  // of old slots; each key claims its new slot by compare-and-swap, as a build fills its table.
+  // of old slots; the keys claim their new slots in parallel, as a build's do.
   const int nt = thread_count(threads);
   ++table_rebuilds_;
   std::vector<uint64_t> ok;
@@ -567,14 +591,8 @@ void HostGrid::rebuild_table(size_t min_cells, int threads) {
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int64_t s = 0; s < n_old; ++s) {
     if (ok[s] == kEmptyKey || oc[s] == 0) continue;
-    int xyz[3];
-    key_cell(ok[s], xyz);
-    uint32_t h = cell_hash(xyz[0], xyz[1], xyz[2]) & mask_;
-    for (;;) {
-      uint64_t expected = kEmptyKey;
-      if (__atomic_compare_exchange_n(&keys_[h], &expected, ok[s], false, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) break;
-      h = (h + 1) & mask_;
-    }
+    bool claimed;
+    const uint32_t h = claim_slot(keys_, mask_, ok[s], &claimed);
     start_[h] = (uint32_t)at[s];
     count_[h] = cap_[h] = oc[s];
     std::copy(old_pool.begin() + os[s], old_pool.begin() + os[s] + oc[s], pool_.begin() + at[s]);
@@ -588,16 +606,6 @@ const HostBvh& HostGrid::bvh(int threads) const {
     bvh_ready_ = true;
   }
   return bvh_;
-}
-
-// The slot where a key's probe starts, asked for ahead of its use: the loops over an update's
-// dirty cells look up or claim slots spread over the table by the hash, and wait on memory.
-constexpr size_t kProbeLead = 16;
-inline void prefetch_home(const std::vector<uint64_t>& table, uint32_t mask, const std::vector<uint64_t>& keys, size_t c) {
-  if (c >= keys.size()) return;
-  int xyz[3];
-  key_cell(keys[c], xyz);
-  __builtin_prefetch(&table[cell_hash(xyz[0], xyz[1], xyz[2]) & mask]);
 }
 
 int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads) {
@@ -760,28 +768,20 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     rebuild_table(n_cells_ + fresh, threads);
     relaid = true;
   }
-  // the cells' slots, in parallel: a cell not in the table yet claims a slot by compare-and-swap
-  // (as a build fills its table; the dirty keys are distinct, so each claims one)
+  // the cells' slots, in parallel: a cell not in the table yet claims one (the dirty keys are
+  // distinct, so no two threads claim for the same cell)
   std::vector<int64_t> slot(dirty_keys_.size());
   uint64_t added = 0;
   const uint32_t fresh_start = (uint32_t)pool_.size();
 #pragma omp parallel for num_threads(nt) schedule(static) reduction(+ : added)
   for (int64_t c = 0; c < (int64_t)dirty_keys_.size(); ++c) {
     prefetch_home(keys_, mask_, dirty_keys_, c + kProbeLead);
-    const uint64_t key = dirty_keys_[c];
-    int xyz[3];
-    key_cell(key, xyz);
-    uint32_t h = cell_hash(xyz[0], xyz[1], xyz[2]) & mask_;
-    for (;;) {
-      uint64_t expected = kEmptyKey;
-      if (__atomic_compare_exchange_n(&keys_[h], &expected, key, false, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) {
-        start_[h] = fresh_start;
-        count_[h] = cap_[h] = 0;
-        ++added;
-        break;
-      }
-      if (expected == key) break;
-      h = (h + 1) & mask_;
+    bool claimed;
+    const uint32_t h = claim_slot(keys_, mask_, dirty_keys_[c], &claimed);
+    if (claimed) {
+      start_[h] = fresh_start;
+      count_[h] = cap_[h] = 0;
+      ++added;
     }
     slot[c] = h;
   }
@@ -894,20 +894,15 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   dirty_pool_.resize(ins.size());
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int64_t j = 0; j < (int64_t)ins.size(); ++j) dirty_pool_[j] = ins[j].tri;
-  // each cell inserted once, its slot claimed by compare-and-swap (as a build fills its table)
+  // each cell inserted once, in parallel (claim_slot)
   int dlo[3] = {INT32_MAX, INT32_MAX, INT32_MAX}, dhi[3] = {INT32_MIN, INT32_MIN, INT32_MIN};
 #pragma omp parallel for num_threads(nt) schedule(static) reduction(min : dlo[:3]) reduction(max : dhi[:3])
   for (int64_t c = 0; c < (int64_t)nd; ++c) {
     prefetch_home(dirty_table_, dirty_mask_, dirty_keys_, c + kProbeLead);
-    const uint64_t key = dirty_keys_[c];
+    bool claimed;
+    const uint32_t h = claim_slot(dirty_table_, dirty_mask_, dirty_keys_[c], &claimed);
     int xyz[3];
-    key_cell(key, xyz);
-    uint32_t h = cell_hash(xyz[0], xyz[1], xyz[2]) & dirty_mask_;
-    for (;;) {
-      uint64_t expected = kEmptyKey;
-      if (__atomic_compare_exchange_n(&dirty_table_[h], &expected, key, false, __ATOMIC_RELAXED, __ATOMIC_RELAXED)) break;
-      h = (h + 1) & dirty_mask_;
-    }
+    key_cell(dirty_keys_[c], xyz);
     dirty_start_[h] = (uint32_t)ib[c];
     dirty_count_[h] = (uint32_t)(ib[c + 1] - ib[c]);
     for (int a = 0; a < 3; ++a) dlo[a] = std::min(dlo[a], xyz[a]), dhi[a] = std::max(dhi[a], xyz[a]);
