@@ -642,7 +642,7 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   // the cell range range_of(i): per-triangle counts, prefix sums, then the pairs
   auto bin = [&](auto corners_of, auto range_of) {
     // dynamic: a few large triangles can hold most of the cells (40 triangles over 2.5M cells:
-    // 0.8 s a pass statically scheduled on two threads, 0.45 s so)
+    // 0.74-0.91 s a pass statically scheduled on two threads, 0.55-0.81 s so)
     std::vector<uint64_t> off(m + 1, 0);
 #pragma omp parallel for num_threads(nt) schedule(dynamic, 1)
     for (int64_t i = 0; i < m; ++i) {
