@@ -17,6 +17,7 @@ find_package(OpenMP REQUIRED COMPONENTS CXX)
 # The shared host-device code must compute the same bits on every backend:
 # no fast-math and no contraction of a*b+c into fma, on the CPU and on the GPU.
 set(SDPRT_CPU_SOURCES
+  cuda_ext/cpu/ao_cpu.cpp
   cuda_ext/cpu/beam_cpu.cpp
   cuda_ext/cpu/bindings.cpp
   cuda_ext/cpu/grid_cpu.cpp

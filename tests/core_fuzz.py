@@ -8,7 +8,7 @@ receivers, nodes (now and then one that is not a unit vector) and arguments (cel
 too fine to far too coarse, thread counts, receiver ranges, masks, orders, excludes, max
 distances, offset scales), now and then an array one row short, one row long or of the wrong
 width, and calls one entry: Grid, Grid.update (then retrace), trace, retrace, retrace_rule,
-Sweep (run, bits), front_words, morton_order, ray_triangle_hits, area_weighted_normals,
+Sweep (run, bits), front_words, ao_sums, morton_order, ray_triangle_hits, area_weighted_normals,
 grid_entries_lower_bound. Every call
 must return or raise one of Python's ordinary errors. A crash ends the process, and a call that
 runs past 60 s ends it through faulthandler; either way the last line of stdout names the case, and
@@ -92,7 +92,7 @@ class Case:
         """(name, call) of one random case."""
         rng, S = self.rng, self.misshape
         what = str(rng.choice(["grid", "trace", "retrace", "rule", "sweep", "update", "front", "morton", "hits",
-                               "normals", "bound"]))
+                               "normals", "bound", "ao"]))
         v, f = self.mesh()
         finite = np.isfinite(v).all(axis=1)
         ext = float(np.ptp(v[finite], axis=0).max()) if finite.any() else 1.0
@@ -145,6 +145,12 @@ class Case:
         if what == "front":
             nn = S(n, np.float64)
             return what, lambda: C.front_words(nn, D, thr)
+        if what == "ao":
+            nn, bb = S(n, np.float64), S(rng.integers(0, 2 ** 32, bits.shape, dtype=np.uint32), np.uint32)
+            ww = np.full(len(D) if rng.random() < 0.9 else len(D) + 1, 1.0 / max(len(D), 1))
+            if len(ww) and rng.random() < 0.1:
+                ww[0] = self.weird_float()
+            return what, lambda: C.ao_sums(bb, nn, D, ww, thr)
         if what == "sweep":
             pp, oo, mm = S(p, np.float32), S(order, np.int64), S(mask, np.uint32)
             k0, k1 = (0, len(D)) if rng.random() < 0.7 else (self.weird_int(), self.weird_int())

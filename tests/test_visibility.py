@@ -151,6 +151,43 @@ def test_area_weighted_normals_of_the_core_are_the_numpy_definition(scale):
         M.area_weighted_normals(v, np.array([[0, 1, 200]], np.int32))
 
 
+def test_ao_of_the_core_is_the_papers_cubature():
+    # BakeResult.ao and ao_normalized (the core's ao_sums) against the formula in numpy:
+    # A_p = 4 sum_k w_k V_p(x_k) (n_p . x_k)_+, with random bits (set on back nodes too, which
+    # weigh nothing), uneven weights, zero normals and normals along and across nodes
+    from sdprt import _core
+
+    rng = np.random.default_rng(11)
+    x, _ = designs.load(9)
+    w = rng.uniform(0.5, 1.5, len(x))
+    w /= w.sum()
+    n = rng.normal(size=(500, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    n[:5] = 0.0
+    n[5:10] = x[:5]
+    n[10:15] = np.cross(x[:5], [1.0, 2.0, 3.0])
+    n[10:15] /= np.linalg.norm(n[10:15], axis=1, keepdims=True)
+    W = V.words_per_vertex(len(x))
+    bits = rng.integers(0, 2 ** 32, (len(n), W), dtype=np.uint32)
+    bits[-20:] = 0xFFFFFFFF
+    r = V.BakeResult(bits=bits, points=x, weights=w, normals=n, backend="test")
+    vis = V.unpack_bits(bits, len(x))
+    cos = np.maximum((n[:, 0:1] * x[:, 0] + n[:, 1:2] * x[:, 1]) + n[:, 2:3] * x[:, 2], 0.0) * w
+    want = 4.0 * np.where(vis, cos, 0.0).sum(1)
+    full = 4.0 * cos.sum(1)
+    np.testing.assert_allclose(r.ao(), want, rtol=1e-13, atol=1e-15)
+    norm = r.ao_normalized()
+    np.testing.assert_allclose(norm[full > 0], want[full > 0] / full[full > 0], rtol=1e-13)
+    assert not r.ao()[:5].any() and not norm[:5].any()             # no hemisphere: 0, not NaN
+    assert (norm[-20:] == 1.0).all()                               # every node open: exactly 1
+    one, two = _core.ao_sums(bits, n, x, w, 1), _core.ao_sums(bits, n, x, w, 2)
+    assert all(np.array_equal(a, b) for a, b in zip(one, two))     # whatever the threads
+    with pytest.raises(ValueError, match="bits: expected shape"):
+        _core.ao_sums(bits[:, :1].copy(), n, x, w, 0)
+    with pytest.raises(ValueError, match="weights"):
+        _core.ao_sums(bits, n, x, w[:-1].copy(), 0)
+
+
 def test_inside_closed_box_and_sphere_all_shut(t21):
     x, w = t21
     for m in (trimesh.creation.box((2, 2, 2)), trimesh.creation.icosphere(3)):

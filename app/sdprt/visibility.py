@@ -64,11 +64,6 @@ def validate_points(points, weights=None) -> tuple[np.ndarray, np.ndarray]:
     return x, w
 
 
-def cosine_weights(normals: np.ndarray, points: np.ndarray, chunk: int = 4096) -> np.ndarray:
-    """(n_p . x_k)_+ for all vertices and nodes, float64, (V, N)."""
-    return np.maximum(normals @ points.T, 0.0)
-
-
 @dataclass
 class BakeResult:
     bits: np.ndarray  # (V, W) uint32
@@ -86,16 +81,15 @@ class BakeResult:
     def visible(self) -> np.ndarray:
         return unpack_bits(self.bits, self.n_points)
 
-    def _weighted_sums(self, chunk: int = 8192) -> tuple[np.ndarray, np.ndarray]:
-        vis = np.empty(len(self.bits))
-        full = np.empty(len(self.bits))
-        for a in range(0, len(self.bits), chunk):
-            b = min(a + chunk, len(self.bits))
-            cos = cosine_weights(self.normals[a:b], self.points) * self.weights
-            v = unpack_bits(self.bits[a:b], self.n_points)
-            vis[a:b] = 4.0 * np.where(v, cos, 0.0).sum(1)
-            full[a:b] = 4.0 * cos.sum(1)
-        return vis, full
+    def _weighted_sums(self) -> tuple[np.ndarray, np.ndarray]:
+        """(4 sum_k w_k V (n . x_k)_+, 4 sum_k w_k (n . x_k)_+) per vertex, in the core
+        (cpu/ao_cpu.h): numpy's (V, N) cosines took as long as a quarter of the bake."""
+        from . import _core
+
+        return _core.ao_sums(np.ascontiguousarray(self.bits, np.uint32),
+                             np.ascontiguousarray(self.normals, np.float64),
+                             np.ascontiguousarray(self.points, np.float64),
+                             np.ascontiguousarray(self.weights, np.float64))
 
     def ao(self) -> np.ndarray:
         """The paper's formula (3): A_p = 4 sum_k w_k V_p(x_k) (n_p . x_k)_+ (open vertex ~ 1)."""

@@ -19,6 +19,7 @@
 #if defined(SDPRT_CUDA_EMU)
 #include "../emu/emu_checks.h"
 #endif
+#include "ao_cpu.h"
 #include "grid_cpu.h"
 #include "hit4_cpu.h"
 #include "normals_cpu.h"
@@ -314,6 +315,31 @@ NB_MODULE(_core, m) {
         "vertices"_a, "faces"_a, "cell_size"_a,
         "At least how many (cell, triangle) entries a grid of the mesh holds at cell_size (what a build "
         "checks before it counts them).");
+
+  m.def("ao_sums",
+        [](nb::ndarray<const uint32_t, nb::ndim<2>, nb::c_contig, nb::device::cpu> bits, In<double, 3> nrm,
+           In<double, 3> dirs, In1<double> weights, int threads) {
+          require_threads(threads);
+          check_directions(dirs);
+          const int64_t R = (int64_t)nrm.shape(0);
+          const int N = (int)dirs.shape(0), W = words_per_vertex(N);
+          if ((int64_t)bits.shape(0) != R || (int)bits.shape(1) != W)
+            throw std::invalid_argument("bits: expected shape (" + std::to_string(R) + ", " + std::to_string(W) +
+                                        "), one row of ceil(N/32) words per normal");
+          if ((int)weights.shape(0) != N) throw std::invalid_argument("weights: expected one per direction");
+          require_finite(nrm.data(), nrm.size(), "normals");
+          require_finite(weights.data(), weights.size(), "weights", 1);
+          auto [vis, vis_owner] = owned_array<double>((size_t)R);
+          auto [full, full_owner] = owned_array<double>((size_t)R);
+          {
+            nb::gil_scoped_release release;
+            ao_sums_host(bits.data(), nrm.data(), R, dirs.data(), weights.data(), N, vis, full, threads);
+          }
+          return std::make_pair(nb::ndarray<nb::numpy, double, nb::shape<-1>>(vis, {(size_t)R}, vis_owner),
+                                nb::ndarray<nb::numpy, double, nb::shape<-1>>(full, {(size_t)R}, full_owner));
+        },
+        "bits"_a, "normals"_a, "directions"_a, "weights"_a, "threads"_a = 0,
+        "(4 sum_k w_k V (n . x_k)_+, 4 sum_k w_k (n . x_k)_+) per receiver: ao_cpu.h.");
 
   m.def("area_weighted_normals",
         [](In<double, 3> vertices, In<int32_t, 3> faces) {
