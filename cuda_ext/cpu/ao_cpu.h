@@ -1,7 +1,7 @@
 // Where bits become AO on the CPU: the paper's cubature (visibility.py, BakeResult.ao) over each
-// receiver's nodes. In numpy it built the (V x N) cosines in chunks and took a quarter as long as
-// the sweep's bake of the bunny (about 130 ms each for ao and ao_normalized against ~600 ms),
-// and its matrix products left OpenBLAS's threads spinning beside the next bake.
+// receiver's nodes. In numpy it built the (V x N) cosines in chunks: on the bunny 120-200 ms for
+// each of ao and ao_normalized, beside a sweep bake of 600-900 ms (25-50 ms here), and its matrix
+// products left an OpenBLAS thread spinning for 0.15-0.25 s of processor time after each call.
 #pragma once
 #include <cstdint>
 
