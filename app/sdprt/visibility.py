@@ -83,7 +83,7 @@ class BakeResult:
 
     def _weighted_sums(self) -> tuple[np.ndarray, np.ndarray]:
         """(4 sum_k w_k V (n . x_k)_+, 4 sum_k w_k (n . x_k)_+) per vertex, in the core
-        (cpu/ao_cpu.h): numpy's (V, N) cosines took as long as a quarter of the bake."""
+        (cpu/ao_cpu.h): numpy's (V, N) cosines took 120-200 ms each on the bunny."""
         from . import _core
 
         return _core.ao_sums(np.ascontiguousarray(self.bits, np.uint32),
