@@ -2,6 +2,7 @@
 #include "threads_cpu.h"
 
 #include <sdprt/bits.h>
+#include <sdprt/trace.h>
 
 #include <cstddef>
 
@@ -16,8 +17,7 @@ void ao_sums_host(const uint32_t* bits, const double* nrm, int64_t R, const doub
     const uint32_t* b = bits + (std::size_t)r * W;
     double sv = 0.0, sf = 0.0;
     for (int k = 0; k < n_dirs; ++k) {
-      const double* x = dirs + 3 * k;
-      const double c = (n[0] * x[0] + n[1] * x[1]) + n[2] * x[2];
+      const double c = front_cosine(n, dirs + 3 * k);
       if (!(c > 0.0)) continue;
       const double t = w[k] * c;
       sf += t;

@@ -108,14 +108,18 @@ SDPRT_HD bool occluded_brute(const float* tri, const int32_t* tri_object, uint32
   return false;
 }
 
-// A ray is traced only toward the front hemisphere of the receiver: n·x > 0, in double so that
-// the host and the device agree on the sign of every product.
-SDPRT_HD bool in_front(const double* n, const double* x) {
+// n·x of a receiver's normal and a node, in double and in this order, so that the host and the
+// device agree on the sign of every product, and AO's weights (cpu/ao_cpu) are positive exactly
+// where a ray is traced.
+SDPRT_HD double front_cosine(const double* n, const double* x) {
   const double a = n[0] * x[0];
   const double b = n[1] * x[1];
   const double c = n[2] * x[2];
-  return (a + b) + c > 0.0;
+  return (a + b) + c;
 }
+
+// A ray is traced only toward the front hemisphere of the receiver: n·x > 0.
+SDPRT_HD bool in_front(const double* n, const double* x) { return front_cosine(n, x) > 0.0; }
 
 }  // namespace sdprt
 
