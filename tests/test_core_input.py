@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 HERE = Path(__file__).resolve().parent
-ENTRIES = ["grid", "trace", "retrace", "rule", "sweep", "update", "front", "morton", "hits", "normals", "bound"]
+ENTRIES = ["grid", "trace", "retrace", "rule", "sweep", "update", "front", "morton", "hits", "normals", "bound", "ao"]
 
 
 @pytest.mark.parametrize("seed", [1, 2])
