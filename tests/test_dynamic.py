@@ -696,6 +696,9 @@ def test_bake_command_on_scene_incremental_matches_full(tmp_path):
     info_i, z_i = bake("--incremental")
     info_f, z_f = bake()
     assert np.array_equal(z_i["bits"], z_f["bits"])
+    assert np.array_equal(z_i["ao"], z_f["ao"]) and np.array_equal(z_i["ao_normalized"], z_f["ao_normalized"])
+    aon = z_f["ao_normalized"]
+    assert aon.min() >= 0.0 and aon.max() == 1.0 and not np.array_equal(aon, z_f["ao"])
     assert info_i["rays_traced_incremental"] / 4 < info_f["rays_traced"]
     assert "seconds_incremental" in info_i
     p = subprocess.run([sys.executable, "-m", "sdprt", "bake", "default", "--frame", "100000"],

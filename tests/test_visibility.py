@@ -180,6 +180,8 @@ def test_ao_of_the_core_is_the_papers_cubature():
     np.testing.assert_allclose(norm[full > 0], want[full > 0] / full[full > 0], rtol=1e-13)
     assert not r.ao()[:5].any() and not norm[:5].any()             # no hemisphere: 0, not NaN
     assert (norm[-20:] == 1.0).all()                               # every node open: exactly 1
+    both = r.ao_both()                                             # the CLIs' one pass
+    assert np.array_equal(both[0], r.ao()) and np.array_equal(both[1], norm)
     one, two = _core.ao_sums(bits, n, x, w, 1), _core.ao_sums(bits, n, x, w, 2)
     assert all(np.array_equal(a, b) for a, b in zip(one, two))     # whatever the threads
     with pytest.raises(ValueError, match="bits: expected shape"):
@@ -556,6 +558,9 @@ def test_bake_command_writes_npz_and_json(tmp_path, t21):
     z = np.load(out)
     assert z["bits"].shape == (len(m.vertices), 2) and z["directions"].shape == (50, 3)
     assert z["ao"].dtype == np.float32 and np.allclose(z["ao_normalized"], 1.0)  # convex
+    again = V.BakeResult(z["bits"], z["directions"], z["weights"], z["normals"], "cpu")  # the file's own
+    assert np.array_equal(z["ao"], again.ao().astype(np.float32))
+    assert np.array_equal(z["ao_normalized"], again.ao_normalized().astype(np.float32))
     assert info["rays_traced"] + info["rays_skipped_hemisphere"] == len(m.vertices) * 50
 
 

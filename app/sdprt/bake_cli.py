@@ -75,8 +75,7 @@ def run(args) -> int:
     res = visibility.bake(mesh.vertices, mesh.faces, mesh.normals, points, weights, backend=args.backend,
                           max_distance=args.max_distance, cell_size=args.cell_size, threads=args.threads,
                           progress=False if args.no_progress else None, gl_resolution=args.gl_resolution)
-    ao = res.ao()
-    aon = res.ao_normalized()
+    ao, aon = res.ao_both()
     out = args.out or Path(Path(args.input).stem + ".bake.npz")
     write_npz_atomic(out, bits=res.bits, ao=ao.astype(np.float32), ao_normalized=aon.astype(np.float32),
                      directions=points, weights=weights, vertices=mesh.vertices, normals=mesh.normals,

@@ -530,11 +530,15 @@ class DynamicScene:
         return np.stack([st.rotation for st in self.states])
 
     def ao(self, normalized: bool = False) -> np.ndarray:
+        return self.ao_both()[1 if normalized else 0]
+
+    def ao_both(self) -> tuple[np.ndarray, np.ndarray]:
+        """(ao, ao_normalized) of every vertex in scene order, from one pass over the bits."""
         # n_world . R x_k = n_local . x_k: AO in the local frame with the design itself
         from .visibility import BakeResult
 
         r = BakeResult(self.bits(), self.points, self.weights, self.normals_local(), "cpu", self.max_distance)
-        return r.ao_normalized() if normalized else r.ao()
+        return r.ao_both()
 
 
 def run_to_frame(scene, frame: int, incremental: bool, points=None, weights=None, max_distance=None,
@@ -585,8 +589,7 @@ def bake_scene_cli(args) -> int:
                                      progress=False if args.no_progress else None,
                                      backend="cpu" if args.backend == "sweep" else args.backend)
     bits = dyn.bits()
-    ao = dyn.ao()
-    aon = dyn.ao(normalized=True)
+    ao, aon = dyn.ao_both()
     out = args.out or Path(f"{scene.name}.frame{frame:04d}.bake.npz")
     names = np.array([o.name for o in dyn.objects])
     write_npz_atomic(out, bits=bits, ao=ao.astype(np.float32), ao_normalized=aon.astype(np.float32),

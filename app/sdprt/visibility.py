@@ -97,11 +97,15 @@ class BakeResult:
 
     def ao_normalized(self) -> np.ndarray:
         """A_p divided by 4 sum_k w_k (n_p . x_k)_+, so that an open vertex is exactly 1."""
+        return self.ao_both()[1]
+
+    def ao_both(self) -> tuple[np.ndarray, np.ndarray]:
+        """(ao(), ao_normalized()) from one pass over the bits, for callers that want both."""
         vis, full = self._weighted_sums()
         out = np.zeros_like(vis)
         ok = full > 0
         out[ok] = vis[ok] / full[ok]
-        return out
+        return vis, out
 
 
 def device_coordinates(vertices, center=None, e: int = 0) -> tuple[np.ndarray, np.ndarray]:
