@@ -714,6 +714,9 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   // its new length, which is at most its old length plus what enters it; the table's rebuild only
   // compacts the pool.
   size_t fresh = 0;  // cells that have no slot yet
+  // each dirty cell's slot, -1 for a cell without one: kept for the claims below, which then look
+  // up only the fresh cells unless the table is re-laid in between
+  std::vector<int64_t> slot(dirty_keys.size());
   {
     uint64_t kept = 0;
 #pragma omp parallel for num_threads(nt) schedule(static) reduction(+ : kept, fresh)
@@ -722,6 +725,7 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
       int xyz[3];
       key_cell(dirty_keys[c], xyz);
       const int64_t sl = find_slot(keys_.data(), mask_, xyz[0], xyz[1], xyz[2]);
+      slot[c] = sl;
       if (sl >= 0) kept += count_[sl];
       else ++fresh;
     }
@@ -770,11 +774,11 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   }
   // the cells' slots, in parallel: a cell not in the table yet claims one (the dirty keys are
   // distinct, so no two threads claim for the same cell)
-  std::vector<int64_t> slot(dirty_keys_.size());
   uint64_t added = 0;
   const uint32_t fresh_start = (uint32_t)pool_.size();
 #pragma omp parallel for num_threads(nt) schedule(static) reduction(+ : added)
   for (int64_t c = 0; c < (int64_t)dirty_keys_.size(); ++c) {
+    if (!relaid && slot[c] >= 0) continue;  // found above, and where it was
     prefetch_home(keys_, mask_, dirty_keys_, c + kProbeLead);
     bool claimed;
     const uint32_t h = claim_slot(keys_, mask_, dirty_keys_[c], &claimed);
