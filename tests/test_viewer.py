@@ -7,6 +7,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -99,6 +100,13 @@ def test_without_display_points_to_render_and_record():
                        text=True, timeout=120)
     assert p.returncode == 1
     assert "sdprt render" in p.stderr and "sdprt record" in p.stderr
+    # a missing input is named first, before the missing display, as is an unknown scene or a folder
+    for arg, want in ((str(Path(__file__).parent / "no-such-mesh.ply"), "mesh file not found: "),
+                      ("no-such-scene", "no shipped scene of that name"),
+                      (str(Path(__file__).parent), "is a folder")):
+        p = subprocess.run([sys.executable, "-m", "sdprt", "view", arg], env=env, capture_output=True, text=True,
+                           timeout=120)
+        assert p.returncode == 1 and want in p.stderr and "no display" not in p.stderr, p.stderr
 
 
 PLAY_SCRIPT = textwrap.dedent(r"""

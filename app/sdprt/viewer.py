@@ -77,6 +77,9 @@ def run(args) -> int:
         raise UserError(f"--record-fps {args.record_fps}: must be a positive number")
     if not math.isfinite(args.speed):
         raise UserError(f"--speed {args.speed}: must be a finite number")
+    from .render.session import check_input
+
+    check_input(args.input)  # a missing file named before a missing display
     v = Viewer(args.input, size=size, mode=args.mode, env=args.env, t=args.t, backend=args.backend,
                max_distance=args.max_distance, rotation_speed=args.rotation_speed, use_cache=not args.no_cache,
                record_dir=args.record_dir, record_fps=args.record_fps, speed=args.speed, playing=not args.paused)

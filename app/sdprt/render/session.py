@@ -43,6 +43,22 @@ def _is_mesh(spec: str) -> bool:
     return Path(spec).suffix.lower() in MESH_SUFFIXES
 
 
+def check_input(spec: str | None) -> None:
+    """Raise the error loading `spec` would give for a missing file or an unknown scene name,
+    without loading it: the viewer asks before it opens a window (or finds it has no display)."""
+    if spec is None:
+        return
+    scene_mod = _scene_module()
+    if _is_mesh(spec) or scene_mod is None:
+        p = Path(spec)
+        if not p.exists():
+            raise FileNotFoundError(f"mesh file not found: {p}")
+        if p.is_dir():
+            raise ValueError(f"{p} is a folder, not a mesh file")
+    else:
+        scene_mod.resolve(spec)
+
+
 def env_from_scene(e) -> lighting.Environment:
     if e.kind == "sky":
         return lighting.sky_from_direction(e.sun_direction, turbidity=float(np.clip(e.turbidity, 1.5, 10)),
