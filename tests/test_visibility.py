@@ -593,11 +593,11 @@ def test_cuda_backend_refused_clearly_without_device(tmp_path):
     assert "cuda" in p.stderr and "cannot run" in p.stderr and "Traceback" not in p.stderr
 
 
-def _sat_cells(a, b, c, cell, candidates=None):
+def _sat_cells(a, b, c, cell, candidates=None, cells=False):
     """The cells a triangle alone bins into, by the grid's own rule (grid.h: its box grown by
     kCellPad, then tri_box_overlap on every cell of it), in float32 as the core computes it, cell by
     cell over the whole box, or over `candidates` (integer cells, a superset of those it overlaps):
-    the count an independent walk gives."""
+    the count an independent walk gives (cells: the cells themselves, (n, 3) x y z)."""
     f = np.float32
     a, b, c = (np.asarray(p, f) for p in (a, b, c))
     cell = f(cell)
@@ -607,7 +607,7 @@ def _sat_cells(a, b, c, cell, candidates=None):
     lo = np.floor((np.minimum(np.minimum(a, b), c) - pad - origin) * inv).astype(int)
     hi = np.floor((np.maximum(np.maximum(a, b), c) + pad - origin) * inv).astype(int)
     if (lo == hi).all():
-        return 1
+        return lo[None] if cells else 1
     if candidates is None:
         grids = [g.ravel() for g in np.meshgrid(*[np.arange(lo[i], hi[i] + 1) for i in range(3)], indexing="ij")]
     else:
@@ -633,7 +633,7 @@ def _sat_cells(a, b, c, cell, candidates=None):
     d = -(n[:, 0] * v0[:, 0] + n[:, 1] * v0[:, 1] + n[:, 2] * v0[:, 2])
     r = h * (np.abs(n[:, 0]) + np.abs(n[:, 1]) + np.abs(n[:, 2]))
     ok &= ~((d > r) | (d < -r))
-    return int(ok.sum())
+    return np.stack(grids, axis=1)[ok] if cells else int(ok.sum())
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -658,6 +658,52 @@ def test_long_slanted_triangles_bin_into_every_cell_they_overlap(seed):
     x, _ = designs.load(9)
     a, b, _, _ = bake_both(v, f, n, x, cell_size=0.1)
     assert np.array_equal(a, b) and 0 < np.unpackbits(a.view(np.uint8)).sum() < a.size * 32
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_small_triangles_bin_into_the_cells_their_box_walk_finds(seed):
+    # a triangle whose box holds 2..64 cells keeps the cells the count found as a mask of its box,
+    # which the write pass reads (grid_cpu.cpp, BoxCells): the same cells as the grid's rule, counted
+    # independently, at every box shape up to 4 x 4 x 4
+    from sdprt import _core
+
+    rng = np.random.default_rng(seed)
+    sizes = set()
+    for _ in range(200):
+        cell = 0.25
+        ext = rng.uniform(0.0, 0.45, 3)  # per axis, so that boxes take many shapes
+        tri = (rng.uniform(0.0, 1.0, 3) + rng.uniform(-1.0, 1.0, (3, 3)) * ext).astype(np.float32)
+        g = _core.Grid(tri, np.array([[0, 1, 2]], np.int32), None, cell, int(rng.integers(1, 3)))
+        box = np.array(g.box[3:]) - np.array(g.box[:3]) + 1
+        if not 1 < box.prod() <= 64:
+            continue
+        sizes.add(int(box.prod()))
+        want = _sat_cells(tri[0], tri[1], tri[2], g.cell_size, cells=True)
+        assert g.entries == g.occupied_cells == len(want)
+        lo, field = g._distance_field()  # 0 exactly at the occupied cells
+        got = np.argwhere(field == 0)[:, ::-1] + lo
+        assert np.array_equal(got[np.lexsort(got.T)], want[np.lexsort(want.T)])
+    assert len(sizes) >= 8 and max(sizes) > 27  # many box shapes, some of more than 3 x 3 x 3
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_the_grids_sort_of_cell_pairs_is_a_stable_sort_by_cell(threads):
+    # sort_by_cell (grid_cpu.cpp), an LSD radix sort over the bits the cells span: pairs that come
+    # in triangle order must leave sorted by (cell, triangle), as std::sort left them, for spans of
+    # one cell, a few bits and the whole 21 bits an axis
+    from sdprt import _core
+
+    rng = np.random.default_rng(threads)
+    for span in ((0, 0, 0), (3, 0, 1), (255, 255, 127), (2 ** 21 - 1, 5, 2 ** 21 - 1), (1000, 1000, 1000)):
+        n = int(rng.integers(1, 50000))
+        tris = np.sort(rng.integers(0, 2 ** 32, n, dtype=np.uint64)).astype(np.uint32)  # triangle order
+        lo = [int(rng.integers(0, 2 ** 21 - s)) if s < 2 ** 21 - 1 else 0 for s in span]
+        xyz = [lo[a] + rng.integers(0, span[a] + 1, n, dtype=np.uint64) for a in range(3)]
+        keys = xyz[0] | (xyz[1] << np.uint64(21)) | (xyz[2] << np.uint64(42))
+        order = np.lexsort((tris, keys))
+        want_k, want_t = keys[order], tris[order]
+        _core._sort_cell_pairs(keys, tris, threads)
+        assert np.array_equal(keys, want_k) and np.array_equal(tris, want_t), span
 
 
 def test_a_sliver_across_a_vast_box_bins_layer_by_layer():

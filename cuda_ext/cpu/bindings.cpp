@@ -243,6 +243,16 @@ NB_MODULE(_core, m) {
         return std::vector<int>{lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]};
       });
 
+  m.def("_sort_cell_pairs",
+        [](nb::ndarray<uint64_t, nb::ndim<1>, nb::c_contig, nb::device::cpu> keys,
+           nb::ndarray<uint32_t, nb::ndim<1>, nb::c_contig, nb::device::cpu> tris, int threads) {
+          if (keys.shape(0) != tris.shape(0)) throw std::invalid_argument("keys and tris differ in length");
+          nb::gil_scoped_release release;
+          HostGrid::sort_pairs(keys.data(), tris.data(), keys.shape(0), threads);
+        },
+        "keys"_a, "tris"_a, "threads"_a = 0,
+        "tests: the grid's sort of (cell key, triangle) pairs, in place (pairs of one cell in triangle order)");
+
   m.def("morton_order",
         [](In<double, 3> points, int bits) {
           if (bits < 1 || bits > 21) throw std::invalid_argument("bits must be in 1..21");

@@ -10,7 +10,6 @@
 #include <cmath>
 #include <cstdio>
 #include <cstring>
-#include <parallel/algorithm>
 #include <stdexcept>
 
 namespace sdprt {
@@ -104,6 +103,48 @@ void check_entry_count(uint64_t n_entries) {
     throw std::invalid_argument("grid would hold more than 2^32 entries; choose a larger cell size");
 }
 
+namespace {
+
+// A build (and an update's binning) walks each triangle's cells twice: to count them, then to write
+// them. A triangle whose box holds at most 64 cells, nearly every one at the cell chosen from the
+// mesh, leaves them from the first walk as a mask of its box, bit ((z - lo z) ny + y - lo y) nx
+// + x - lo x, that the second walk reads instead of testing each cell again: the same cells, in
+// for_each_cell's order. 400k faces (buddha-100k subdivided), phase timers, alternating builds:
+// the write pass 108-113 -> 9-16 ms, the count 104-106 -> 117-131.
+struct BoxCells {
+  const GridView& g;
+  static bool fits(const int* lo, const int* hi) {
+    return (int64_t)(hi[0] - lo[0] + 1) * (hi[1] - lo[1] + 1) * (hi[2] - lo[2] + 1) <= 64;
+  }
+  // the number of cells, and *mask where the box fits in one
+  int64_t count(const float* p, const int* lo, const int* hi, uint64_t* mask) const {
+    if (!fits(lo, hi))
+      return for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), lo, hi, [](int, int, int) {});
+    const int nx = hi[0] - lo[0] + 1, ny = hi[1] - lo[1] + 1;
+    uint64_t m = 0;
+    for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), lo, hi, [&](int x, int y, int z) {
+      m |= 1ull << (((z - lo[2]) * ny + (y - lo[1])) * nx + (x - lo[0]));
+    });
+    *mask = m;
+    return __builtin_popcountll(m);
+  }
+  // f(x, y, z) for each cell that count() found, in its order
+  template <class F>
+  void each(const float* p, const int* lo, const int* hi, uint64_t mask, F&& f) const {
+    if (!fits(lo, hi)) {
+      for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), lo, hi, f);
+      return;
+    }
+    const int nx = hi[0] - lo[0] + 1, ny = hi[1] - lo[1] + 1;
+    for (uint64_t m = mask; m; m &= m - 1) {
+      const int i = __builtin_ctzll(m), row = i / nx;
+      f(lo[0] + i - row * nx, lo[1] + row % ny, lo[2] + row / ny);
+    }
+  }
+};
+
+}  // namespace
+
 double mean_edge_length(const float* tri, int64_t n_faces) {
   // a sample of ~20,000 triangles is plenty for a mean
   double edge_sum = 0.0;
@@ -174,6 +215,77 @@ inline void prefetch_home(const std::vector<uint64_t>& table, uint32_t mask, con
   __builtin_prefetch(&table[cell_hash(xyz[0], xyz[1], xyz[2]) & mask]);
 }
 
+// Sorts (cell, triangle) pairs by cell and keeps the order of each cell's pairs: pairs that come in
+// triangle order, as a build and an update bin them, leave in KeyTri's order, the array std::sort
+// gives. A stable LSD radix sort over the bits that the cells' coordinates span (24 for a grid of
+// 256^3 cells) in passes of at most kRadixBits. 400k faces, 1.3M pairs, two threads, alternating
+// builds: 92-100 ms for the parallel merge sort (and the write pass before it), 54-58 for this.
+constexpr int kRadixBits = 12;
+void HostGrid::sort_by_cell(std::vector<KeyTri>& a, int threads) {
+  const size_t n = a.size();
+  if (n < 2) return;
+  const int nt = thread_count(threads);
+  // the span of each coordinate's 21-bit field
+  uint64_t flo[3] = {~0ull, ~0ull, ~0ull}, fhi[3] = {0, 0, 0};
+#pragma omp parallel for num_threads(nt) schedule(static) reduction(min : flo[:3]) reduction(max : fhi[:3])
+  for (size_t i = 0; i < n; ++i)
+    for (int j = 0; j < 3; ++j) {
+      const uint64_t f = (a[i].key >> (21 * j)) & 0x1fffffu;
+      flo[j] = std::min(flo[j], f);
+      fhi[j] = std::max(fhi[j], f);
+    }
+  int width[3], bits = 0;
+  for (int j = 0; j < 3; ++j) {
+    width[j] = fhi[j] > flo[j] ? 64 - __builtin_clzll(fhi[j] - flo[j]) : 0;
+    bits += width[j];
+  }
+  if (bits == 0) return;  // one cell: in triangle order already
+  // the coordinates offset and packed, z highest: the same order as the keys
+  auto dense = [&](uint64_t key) {
+    return (((key & 0x1fffffu) - flo[0]) | ((((key >> 21) & 0x1fffffu) - flo[1]) << width[0]) |
+            ((((key >> 42) & 0x1fffffu) - flo[2]) << (width[0] + width[1])));
+  };
+  const int passes = (bits + kRadixBits - 1) / kRadixBits, digit = (bits + passes - 1) / passes;
+  const size_t buckets = size_t(1) << digit;
+  std::vector<KeyTri> other(n);
+  std::vector<size_t> count((size_t)nt * buckets);
+  KeyTri* src = a.data();
+  KeyTri* dst = other.data();
+  for (int p = 0; p < passes; ++p) {
+    const int shift = p * digit;
+    const uint64_t dmask = buckets - 1;
+#pragma omp parallel num_threads(nt)
+    {
+      const int me = omp_get_thread_num(), k = omp_get_num_threads();
+      const size_t b = n * me / k, e = n * (me + 1) / k;
+      size_t* c = count.data() + (size_t)me * buckets;
+      std::fill(c, c + buckets, size_t(0));
+      for (size_t i = b; i < e; ++i) ++c[(dense(src[i].key) >> shift) & dmask];
+#pragma omp barrier
+#pragma omp single
+      {  // where each thread's pairs of each digit start: digit-major, then thread order (stable)
+        size_t s = 0;
+        for (size_t d = 0; d < buckets; ++d)
+          for (int t = 0; t < k; ++t) {
+            const size_t v = count[(size_t)t * buckets + d];
+            count[(size_t)t * buckets + d] = s;
+            s += v;
+          }
+      }
+      for (size_t i = b; i < e; ++i) dst[c[(dense(src[i].key) >> shift) & dmask]++] = src[i];
+    }
+    std::swap(src, dst);
+  }
+  if (src != a.data()) a.swap(other);
+}
+
+void HostGrid::sort_pairs(uint64_t* keys, uint32_t* tris, size_t n, int threads) {
+  std::vector<KeyTri> a(n);
+  for (size_t i = 0; i < n; ++i) a[i] = KeyTri{keys[i], tris[i]};
+  sort_by_cell(a, threads);
+  for (size_t i = 0; i < n; ++i) keys[i] = a[i].key, tris[i] = a[i].tri;
+}
+
 void HostGrid::fill_triangles(int threads) {
 #pragma omp parallel for num_threads(thread_count(threads)) schedule(static)
   for (int64_t t = 0; t < n_faces_; ++t) gather_corners(verts_.data(), faces_.data(), t, tri_.data() + 9 * t);
@@ -202,13 +314,17 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
     std::vector<V3> tl(nt, bl), th(nt, bh);
 #pragma omp parallel num_threads(nt)
     {
-      const int me = omp_get_thread_num();
+      // in registers, stored once: the threads' slots share a cache line, and storing to them
+      // every corner made the loop 25-40 ms for 400k faces (2 ms so)
+      V3 lo = bl, hi = bh;
 #pragma omp for schedule(static)
       for (int64_t i = 0; i < 3 * n_faces; ++i) {
         const V3 p = load_v3(tri_.data() + 3 * i);
-        tl[me] = vmin(tl[me], p);
-        th[me] = vmax(th[me], p);
+        lo = vmin(lo, p);
+        hi = vmax(hi, p);
       }
+      tl[omp_get_thread_num()] = lo;
+      th[omp_get_thread_num()] = hi;
     }
     for (int i = 0; i < nt; ++i) {
       bl = vmin(bl, tl[i]);
@@ -219,19 +335,20 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   cell_ = cell_size > 0 ? cell_size : auto_cell_size(tri_.data(), n_faces, bl, bh);
   origin_ = bl;
   check_cell_size(bl, bh, cell_);
-  check_entries_lower_bound(tri_.data(), n_faces, cell_, sizeof(KeyTri) + sizeof(uint32_t) + 2, false);
+  check_entries_lower_bound(tri_.data(), n_faces, cell_, 2 * sizeof(KeyTri) + sizeof(uint32_t) + 2, false);
 
   // per-triangle cell ranges and counts
   GridView g = view();
   tri_range_.resize(6 * (size_t)n_faces);
   std::vector<uint64_t> offset(n_faces + 1, 0);
+  std::vector<uint64_t> masks(n_faces);
+  const BoxCells cells{g};
 #pragma omp parallel for num_threads(nt) schedule(static)
   for (int64_t t = 0; t < n_faces; ++t) {
     const float* p = tri_.data() + 9 * t;
     int* r = tri_range_.data() + 6 * t;
     triangle_cells(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3);
-    offset[t + 1] = (uint64_t)for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3,
-                                            [](int, int, int) {});
+    offset[t + 1] = (uint64_t)cells.count(p, r, r + 3, &masks[t]);
   }
   // prefix sums, in parallel over thread blocks
   {
@@ -252,8 +369,9 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
   }
   const uint64_t n_entries = offset[n_faces];
   check_entry_count(n_entries);
-  // the sorted pairs, the pool and the runs' starts (at most one in four entries begins a cell)
-  require_memory(n_entries * (sizeof(KeyTri) + sizeof(uint32_t) + 2), "a grid of " + std::to_string(n_entries) +
+  // the pairs and the sort's second array, the pool and the runs' starts (at most one in four
+  // entries begins a cell)
+  require_memory(n_entries * (2 * sizeof(KeyTri) + sizeof(uint32_t) + 2), "a grid of " + std::to_string(n_entries) +
                  " (cell, triangle) entries", "choose a larger cell size");
   std::vector<KeyTri> pairs(n_entries);
 #pragma omp parallel for num_threads(nt) schedule(static)
@@ -261,11 +379,9 @@ void HostGrid::build(const float* vertices, int64_t n_vertices, const int32_t* f
     const int* r = tri_range_.data() + 6 * t;
     const float* p = tri_.data() + 9 * t;
     uint64_t o = offset[t];
-    for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3,
-                  [&](int x, int y, int z) { pairs[o++] = KeyTri{cell_key(x, y, z), (uint32_t)t}; });
+    cells.each(p, r, r + 3, masks[t], [&](int x, int y, int z) { pairs[o++] = KeyTri{cell_key(x, y, z), (uint32_t)t}; });
   }
-  if (nt > 1) __gnu_parallel::sort(pairs.begin(), pairs.end());
-  else std::sort(pairs.begin(), pairs.end());
+  sort_by_cell(pairs, nt);
 
   // runs of equal keys are the occupied cells
   std::vector<uint64_t> run_begin;
@@ -644,25 +760,24 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
     // dynamic: a few large triangles can hold most of the cells (40 triangles over 2.5M cells:
     // 0.74-0.91 s a pass statically scheduled on two threads, 0.55-0.81 s so)
     std::vector<uint64_t> off(m + 1, 0);
+    std::vector<uint64_t> masks(m);
+    const BoxCells cells{g};
 #pragma omp parallel for num_threads(nt) schedule(dynamic, 1)
     for (int64_t i = 0; i < m; ++i) {
-      const float* p = corners_of(i);
       const int* r = range_of(i);
-      off[i + 1] = (uint64_t)for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3, [](int, int, int) {});
+      off[i + 1] = (uint64_t)cells.count(corners_of(i), r, r + 3, &masks[i]);
     }
     for (int64_t i = 0; i < m; ++i) off[i + 1] += off[i];
     check_entry_count(off[m]);
-    require_memory(off[m] * sizeof(KeyTri), "the cells of " + std::to_string(m) + " moved triangles (" +
+    require_memory(off[m] * 2 * sizeof(KeyTri), "the cells of " + std::to_string(m) + " moved triangles (" +
                    std::to_string(off[m]) + " (cell, triangle) entries)", "choose a larger cell size");
     std::vector<KeyTri> pairs(off[m]);
 #pragma omp parallel for num_threads(nt) schedule(dynamic, 1)
     for (int64_t i = 0; i < m; ++i) {
       const uint32_t t = (uint32_t)moved[i];
-      const float* p = corners_of(i);
       const int* r = range_of(i);
       uint64_t k = off[i];
-      for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), r, r + 3,
-                    [&](int x, int y, int z) { pairs[k++] = KeyTri{cell_key(x, y, z), t}; });
+      cells.each(corners_of(i), r, r + 3, masks[i], [&](int x, int y, int z) { pairs[k++] = KeyTri{cell_key(x, y, z), t}; });
     }
     return pairs;
   };
@@ -685,16 +800,11 @@ int64_t HostGrid::update(const float* vertices, int64_t n_vertices, int threads)
   }
   // a triangle stretched far past the cell (a vertex flung away) can cover billions of cells,
   // which counting alone would take minutes to find out: refuse from its area first, as a build does
-  check_entries_lower_bound(new_tri.data(), m, cell_, sizeof(KeyTri), true);
+  check_entries_lower_bound(new_tri.data(), m, cell_, 2 * sizeof(KeyTri), true);
   std::vector<KeyTri> ins = bin([&](int64_t i) { return (const float*)new_tri.data() + 9 * i; },
                                 [&](int64_t i) { return (const int*)new_range.data() + 6 * i; });
-  if (nt > 1) {
-    if (!same) __gnu_parallel::sort(rem.begin(), rem.end());
-    __gnu_parallel::sort(ins.begin(), ins.end());
-  } else {
-    if (!same) std::sort(rem.begin(), rem.end());
-    std::sort(ins.begin(), ins.end());
-  }
+  if (!same) sort_by_cell(rem, nt);  // both binned in triangle order, as sort_by_cell needs
+  sort_by_cell(ins, nt);
   // the dirty cells: every cell a moved triangle left or entered
   std::vector<uint64_t> dirty_keys;
   dirty_keys.reserve(rem.size() + ins.size());

@@ -116,6 +116,9 @@ class HostGrid {
   std::vector<uint8_t> distance_field(int which, int* lo, int* dims) const;
   bool broken() const { return broken_; }
 
+  // sort_by_cell on pairs given as arrays, in place: for the tests
+  static void sort_pairs(uint64_t* keys, uint32_t* tris, size_t n, int threads);
+
  private:
   // An update that failed after it had begun to change the grid leaves lists and corners that
   // disagree: every later use refuses (view, arrays, bvh, update), rather than trace such a grid.
@@ -159,13 +162,15 @@ class HostGrid {
   std::vector<int32_t> moved_;                       // the triangles the last update moved
   std::vector<float> moved_tri_[2];                    // their corners now [0] and before [1]
   std::vector<int32_t> moved_obj_;                     // their objects
-  // the cells of the last update's moved triangles as it binned them, sorted (key, triangle): when
-  // the same triangles move again (an animation), the cells they leave, without binning them again
   struct KeyTri {  // a (cell, triangle) pair, ordered by cell then triangle
     uint64_t key;
     uint32_t tri;
     bool operator<(const KeyTri& o) const { return key < o.key || (key == o.key && tri < o.tri); }
   };
+  // sorts pairs by cell, each cell's pairs kept in their order (grid_cpu.cpp)
+  static void sort_by_cell(std::vector<KeyTri>& pairs, int threads);
+  // the cells of the last update's moved triangles as it binned them, sorted (key, triangle): when
+  // the same triangles move again (an animation), the cells they leave, without binning them again
   std::vector<int32_t> bins_moved_;
   std::vector<KeyTri> bins_;
   mutable HostBvh moved_bvh_[2];
