@@ -663,8 +663,8 @@ def test_long_slanted_triangles_bin_into_every_cell_they_overlap(seed):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_small_triangles_bin_into_the_cells_their_box_walk_finds(seed):
     # a triangle whose box holds 2..64 cells keeps the cells the count found as a mask of its box,
-    # which the write pass reads (grid_cpu.cpp, BoxCells): the same cells as the grid's rule, counted
-    # independently, at every box shape up to 4 x 4 x 4
+    # which the write pass reads, and the count tests them four at a time (grid_cpu.cpp, BoxCells):
+    # the same cells as the grid's rule, found independently, at box shapes up to 4 x 4 x 4
     from sdprt import _core
 
     rng = np.random.default_rng(seed)
@@ -672,7 +672,10 @@ def test_small_triangles_bin_into_the_cells_their_box_walk_finds(seed):
     for _ in range(200):
         cell = 0.25
         ext = rng.uniform(0.0, 0.45, 3)  # per axis, so that boxes take many shapes
-        tri = (rng.uniform(0.0, 1.0, 3) + rng.uniform(-1.0, 1.0, (3, 3)) * ext).astype(np.float32)
+        tri = rng.uniform(0.0, 1.0, 3) + rng.uniform(-1.0, 1.0, (3, 3)) * ext
+        if rng.random() < 0.4:  # corners on cell faces, edges and corners, where only the padding decides
+            tri = np.round(tri / (cell / 4)) * (cell / 4)
+        tri = tri.astype(np.float32)
         g = _core.Grid(tri, np.array([[0, 1, 2]], np.int32), None, cell, int(rng.integers(1, 3)))
         box = np.array(g.box[3:]) - np.array(g.box[:3]) + 1
         if not 1 < box.prod() <= 64:

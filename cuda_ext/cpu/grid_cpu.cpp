@@ -5,6 +5,10 @@
 
 #include <omp.h>
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -105,12 +109,60 @@ void check_entry_count(uint64_t n_entries) {
 
 namespace {
 
+#if defined(__SSE2__)
+// tri_box_overlap (grid.h) for four cells at once, each lane with the scalar test's operations in
+// its order (minps and maxps are its a < b ? a : b and a > b ? a : b; a cleared sign bit differs
+// from absf only in the sign of a zero, which no comparison sees), all axes tested where the
+// scalar test leaves at the first that separates: the same answers. Bit j: lane j overlaps.
+inline int tri_box_overlap4(const float* cxs, const float* cys, const float* czs, float hs, V3 a, V3 b, V3 c) {
+  const __m128 h = _mm_set1_ps(hs), nh = _mm_set1_ps(-hs), sign = _mm_set1_ps(-0.f);
+  const __m128 cx = _mm_loadu_ps(cxs), cy = _mm_loadu_ps(cys), cz = _mm_loadu_ps(czs);
+  const __m128 v[3][3] = {{_mm_sub_ps(_mm_set1_ps(a.x), cx), _mm_sub_ps(_mm_set1_ps(a.y), cy), _mm_sub_ps(_mm_set1_ps(a.z), cz)},
+                          {_mm_sub_ps(_mm_set1_ps(b.x), cx), _mm_sub_ps(_mm_set1_ps(b.y), cy), _mm_sub_ps(_mm_set1_ps(b.z), cz)},
+                          {_mm_sub_ps(_mm_set1_ps(c.x), cx), _mm_sub_ps(_mm_set1_ps(c.y), cy), _mm_sub_ps(_mm_set1_ps(c.z), cz)}};
+  __m128 out = _mm_setzero_ps();  // lanes some axis separates
+  auto separates = [&](__m128 p0, __m128 p1, __m128 p2, __m128 r, __m128 nr) {
+    const __m128 mn = _mm_min_ps(_mm_min_ps(p0, p1), p2), mx = _mm_max_ps(_mm_max_ps(p0, p1), p2);
+    out = _mm_or_ps(out, _mm_or_ps(_mm_cmpgt_ps(mn, r), _mm_cmplt_ps(mx, nr)));
+  };
+  for (int ax = 0; ax < 3; ++ax) separates(v[0][ax], v[1][ax], v[2][ax], h, nh);
+  auto absv = [&](__m128 x) { return _mm_andnot_ps(sign, x); };
+  auto neg = [&](__m128 x) { return _mm_xor_ps(sign, x); };
+  __m128 e[3][3];
+  for (int k = 0; k < 3; ++k) e[0][k] = _mm_sub_ps(v[1][k], v[0][k]), e[1][k] = _mm_sub_ps(v[2][k], v[1][k]),
+                              e[2][k] = _mm_sub_ps(v[0][k], v[2][k]);
+  for (int i = 0; i < 3; ++i) {
+    const __m128 Ex = e[i][0], Ey = e[i][1], Ez = e[i][2];
+    __m128 p[3], r;
+    // axes x × E, y × E, z × E, as tri_box_overlap
+    for (int j = 0; j < 3; ++j) p[j] = _mm_sub_ps(_mm_mul_ps(Ey, v[j][2]), _mm_mul_ps(Ez, v[j][1]));
+    r = _mm_mul_ps(h, _mm_add_ps(absv(Ey), absv(Ez)));
+    separates(p[0], p[1], p[2], r, neg(r));
+    for (int j = 0; j < 3; ++j) p[j] = _mm_sub_ps(_mm_mul_ps(Ez, v[j][0]), _mm_mul_ps(Ex, v[j][2]));
+    r = _mm_mul_ps(h, _mm_add_ps(absv(Ex), absv(Ez)));
+    separates(p[0], p[1], p[2], r, neg(r));
+    for (int j = 0; j < 3; ++j) p[j] = _mm_sub_ps(_mm_mul_ps(Ex, v[j][1]), _mm_mul_ps(Ey, v[j][0]));
+    r = _mm_mul_ps(h, _mm_add_ps(absv(Ex), absv(Ey)));
+    separates(p[0], p[1], p[2], r, neg(r));
+  }
+  const __m128 nx = _mm_sub_ps(_mm_mul_ps(e[0][1], e[1][2]), _mm_mul_ps(e[0][2], e[1][1]));
+  const __m128 ny = _mm_sub_ps(_mm_mul_ps(e[0][2], e[1][0]), _mm_mul_ps(e[0][0], e[1][2]));
+  const __m128 nz = _mm_sub_ps(_mm_mul_ps(e[0][0], e[1][1]), _mm_mul_ps(e[0][1], e[1][0]));
+  const __m128 d = neg(_mm_add_ps(_mm_add_ps(_mm_mul_ps(nx, v[0][0]), _mm_mul_ps(ny, v[0][1])), _mm_mul_ps(nz, v[0][2])));
+  const __m128 r = _mm_mul_ps(h, _mm_add_ps(_mm_add_ps(absv(nx), absv(ny)), absv(nz)));
+  out = _mm_or_ps(out, _mm_or_ps(_mm_cmpgt_ps(d, r), _mm_cmplt_ps(d, neg(r))));
+  return ~_mm_movemask_ps(out) & 0xF;
+}
+#endif
+
 // A build (and an update's binning) walks each triangle's cells twice: to count them, then to write
 // them. A triangle whose box holds at most 64 cells, nearly every one at the cell chosen from the
 // mesh, leaves them from the first walk as a mask of its box, bit ((z - lo z) ny + y - lo y) nx
 // + x - lo x, that the second walk reads instead of testing each cell again: the same cells, in
-// for_each_cell's order. 400k faces (buddha-100k subdivided), phase timers, alternating builds:
-// the write pass 108-113 -> 9-16 ms, the count 104-106 -> 117-131.
+// for_each_cell's order. The count tests the box's cells four at a time (tri_box_overlap4) where
+// there is SSE2. 400k faces (buddha-100k subdivided), phase timers, alternating builds: the write
+// pass 108-113 -> 9-16 ms; with the four-lane test the whole build (best of 5, 3 rounds) 280-373
+// -> 130-177 ms, the bunny's 55-79 -> 19-32.
 struct BoxCells {
   const GridView& g;
   static bool fits(const int* lo, const int* hi) {
@@ -122,9 +174,30 @@ struct BoxCells {
       return for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), lo, hi, [](int, int, int) {});
     const int nx = hi[0] - lo[0] + 1, ny = hi[1] - lo[1] + 1;
     uint64_t m = 0;
+#if defined(__SSE2__)
+    const int n = nx * ny * (hi[2] - lo[2] + 1);
+    if (n == 1) {  // for_each_cell's single cell, taken without a test
+      *mask = 1;
+      return 1;
+    }
+    // the cells' centres as for_each_cell computes them, in its order, four lanes at a time
+    float cx[68], cy[68], cz[68];
+    for (int i = 0; i < n; ++i) {
+      const int row = i / nx;
+      cx[i] = g.origin.x + ((float)(lo[0] + i - row * nx) + 0.5f) * g.cell;
+      cy[i] = g.origin.y + ((float)(lo[1] + row % ny) + 0.5f) * g.cell;
+      cz[i] = g.origin.z + ((float)(lo[2] + row / ny) + 0.5f) * g.cell;
+    }
+    for (int i = n; i < ((n + 3) & ~3); ++i) cx[i] = cx[0], cy[i] = cy[0], cz[i] = cz[0];
+    const float h = g.cell * (0.5f + kCellPad);
+    const V3 a = load_v3(p), b = load_v3(p + 3), c = load_v3(p + 6);
+    for (int i = 0; i < n; i += 4) m |= (uint64_t)tri_box_overlap4(cx + i, cy + i, cz + i, h, a, b, c) << i;
+    if (n < 64) m &= (1ull << n) - 1;
+#else
     for_each_cell(g, load_v3(p), load_v3(p + 3), load_v3(p + 6), lo, hi, [&](int x, int y, int z) {
       m |= 1ull << (((z - lo[2]) * ny + (y - lo[1])) * nx + (x - lo[0]));
     });
+#endif
     *mask = m;
     return __builtin_popcountll(m);
   }
