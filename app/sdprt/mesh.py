@@ -116,16 +116,22 @@ def _ply_has_normals(path: Path) -> bool:
     return "property" in header and " nx" in header and " ny" in header and " nz" in header
 
 
-def load_mesh(path) -> Mesh:
-    """Read any mesh file trimesh reads, keeping its vertex and face order. Normals come from the
-    file when it has them (PLY nx ny nz; OBJ vn when one per vertex), else area-weighted."""
-    import trimesh
-
+def mesh_path(path) -> Path:
+    """`path` as a Path, or the error that names why no mesh can be read from it (missing, a folder)."""
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"mesh file not found: {p}")
     if p.is_dir():
         raise ValueError(f"{p} is a folder, not a mesh file")
+    return p
+
+
+def load_mesh(path) -> Mesh:
+    """Read any mesh file trimesh reads, keeping its vertex and face order. Normals come from the
+    file when it has them (PLY nx ny nz; OBJ vn when one per vertex), else area-weighted."""
+    import trimesh
+
+    p = mesh_path(path)
     try:
         m = trimesh.load(str(p), process=False, force="mesh", maintain_order=True)
     except Exception as e:  # trimesh raises many kinds for unreadable files

@@ -50,11 +50,9 @@ def check_input(spec: str | None) -> None:
         return
     scene_mod = _scene_module()
     if _is_mesh(spec) or scene_mod is None:
-        p = Path(spec)
-        if not p.exists():
-            raise FileNotFoundError(f"mesh file not found: {p}")
-        if p.is_dir():
-            raise ValueError(f"{p} is a folder, not a mesh file")
+        from ..mesh import mesh_path
+
+        mesh_path(spec)
     else:
         scene_mod.resolve(spec)
 
