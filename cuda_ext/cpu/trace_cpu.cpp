@@ -30,15 +30,26 @@ void TraceStats::add(const TraceStats& o) {
 namespace {
 
 // The near field on the host (include/sdprt/trace.h has the concept and the per-triangle code):
-// the ids of the triangles around a receiver, deduplicated, with their cones in arrays.
+// the ids of the triangles around a receiver, each once, with their cones in arrays.
 struct NearField {
   int box[6];
   std::vector<uint32_t> ids;
   std::vector<float> ax, ay, az, cmin;  // cone axis and threshold; cmin = -2 means always test
-  std::vector<uint32_t> raw;
+  // seen[t] == epoch: triangle t is in this receiver's field already. A triangle spans several of
+  // the 27 cells; marking it replaces sorting the cells' lists and dropping repeats. Bunny, two
+  // threads, a build that skips the ray tests (timing only): the near fields 156-159 -> 71-87 ms of
+  // a bake, the whole bake 2065-2268 -> 1748-2060 ms (3 alternating rounds).
+  // The field's order is then the cells' (z, y, x) and each list's: deterministic, and the bits
+  // do not depend on it. One array of F per thread, allocated before the parallel region (where
+  // a failed allocation could not be thrown).
+  std::vector<uint32_t>& seen;
+  uint32_t epoch = 0;
+
+  explicit NearField(std::vector<uint32_t>& s) : seen(s) {}
 
   void build(const GridView& g, V3 o, const double* n, int exclude) {
-    ids.clear(); ax.clear(); ay.clear(); az.clear(); cmin.clear(); raw.clear();
+    ids.clear(); ax.clear(); ay.clear(); az.clear(); cmin.clear();
+    if (++epoch == 0) std::fill(seen.begin(), seen.end(), 0u), epoch = 1;
     near_box(g, o, box);
     for (int z = box[2]; z <= box[5]; ++z)
       for (int y = box[1]; y <= box[4]; ++y)
@@ -46,20 +57,20 @@ struct NearField {
           if (empty_distance(g, x, y, z) != 0) continue;
           const int64_t slot = find_slot(g.keys, g.mask, x, y, z);
           if (slot < 0) continue;
-          raw.insert(raw.end(), g.tri_index + g.start[slot], g.tri_index + g.start[slot] + g.count[slot]);
+          for (uint32_t j = 0; j < g.count[slot]; ++j) {
+            const uint32_t t = g.tri_index[g.start[slot] + j];
+            if (seen[t] == epoch) continue;
+            seen[t] = epoch;
+            if (!counts_as_occluder(g.tri_object, t, exclude)) continue;
+            const NearCone k = near_cone(o, n, g.tri + 9 * (size_t)t);
+            if (k.culled) continue;
+            ids.push_back(t);
+            ax.push_back(k.ax);
+            ay.push_back(k.ay);
+            az.push_back(k.az);
+            cmin.push_back(k.cmin);
+          }
         }
-    std::sort(raw.begin(), raw.end());
-    raw.erase(std::unique(raw.begin(), raw.end()), raw.end());
-    for (uint32_t t : raw) {
-      if (!counts_as_occluder(g.tri_object, t, exclude)) continue;
-      const NearCone k = near_cone(o, n, g.tri + 9 * (size_t)t);
-      if (k.culled) continue;
-      ids.push_back(t);
-      ax.push_back(k.ax);
-      ay.push_back(k.ay);
-      az.push_back(k.az);
-      cmin.push_back(k.cmin);
-    }
   }
 
   bool occludes(const GridView& g, const RayPre& r, V3 d, TraceCounters& cnt) const {
@@ -329,11 +340,13 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
   const bool use_grid = method == Method::Grid && g.hi[0] >= g.lo[0];
   const std::vector<V3> dirf = float_directions(in);
   TraceStats total;
-#pragma omp parallel num_threads(thread_count(threads))
+  const int nt = thread_count(threads);
+  std::vector<std::vector<uint32_t>> seen(nt, std::vector<uint32_t>(use_grid ? tracer.n_tri : 0, 0u));
+#pragma omp parallel num_threads(nt)
   {
     TraceStats st;
     TraceCounters cnt;
-    NearField near;
+    NearField near(seen[omp_get_thread_num()]);
 #pragma omp for schedule(dynamic, 16) nowait
     for (int64_t i = r0; i < r1; ++i) {
       const int64_t r = in.order ? in.order[i] : i;
