@@ -81,6 +81,9 @@ SDPRT_HD void triangle_cells(const GridView& g, V3 a, V3 b, V3 c, int* lo, int* 
 
 // Triangle/box overlap by separating axes (T. Akenine-Möller, "Fast 3D Triangle-Box Overlap
 // Testing", JGT 6(1), 2001). Used with boxes grown by kCellPad, which dwarfs its rounding.
+// The host's build runs it four cells at a time (cpu/grid_cpu.cpp, tri_box_overlap4), with these
+// operations in this order on each lane: a change here is a change there
+// (test_small_triangles_bin_into_the_cells_their_box_walk_finds compares both with an independent walk).
 SDPRT_HD bool tri_box_overlap(V3 c, float h, V3 a, V3 b, V3 cc) {
   const V3 v0 = a - c, v1 = b - c, v2 = cc - c;
   for (int ax = 0; ax < 3; ++ax) {
