@@ -331,22 +331,111 @@ void front_words_host(const double* nrm, int64_t R, const double* dirs, int n_di
     for (int w = 0; w < W; ++w) out[(size_t)r * W + w] = nodes.front(nrm + 3 * r, w);
 }
 
-TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, int64_t r0,
-                      int64_t r1, uint32_t* bits, int threads) {
-  if (method == Method::Beam) return trace_beams(grid, in, r0, r1, bits, threads);
+namespace {
+
+// The grid's rays in two passes over a block of receivers (the processing order's r0..r1). First,
+// receiver by receiver, the near field (built once for all of a receiver's rays) settles the rays
+// it blocks; the others are left pending with the receiver's near box. Then the pending rays go
+// through the grid past that box node by node: a task takes one word of nodes for a run of
+// receivers consecutive in the processing order (Z-order from the callers), so consecutive rays
+// are parallel and start close together, and read the same cells and triangles. Each ray runs the
+// same tests as when it was traced right after its near field, so the bits and counters are the
+// same; a task owns its receivers' word, so no two threads write one. Bunny, two threads: 4.05M of
+// the 4.23M rays reach the grid past the near box (12% of those are blocked there), and the whole
+// bake went 1608-1674 -> 1504-1569 ms against receiver-major order (4 alternating rounds, best of
+// 3; buddha-100k 4-7% over 6 rounds).
+TraceStats trace_grid_block(const RayTracer& tracer, const std::vector<V3>& dirf, const Receivers& in,
+                            int64_t r0, int64_t r1, uint32_t* bits, std::vector<std::vector<uint32_t>>& seen,
+                            int nt) {
   const int W = words_per_vertex(in.n_dirs);
-  const RayTracer tracer{grid.view(), method, (uint32_t)grid.n_faces()};
   const GridView& g = tracer.g;
-  const bool use_grid = method == Method::Grid && g.hi[0] >= g.lo[0];
-  const std::vector<V3> dirf = float_directions(in);
+  const int64_t n = r1 - r0;
+  std::vector<uint32_t> pending((size_t)n * W);
+  std::vector<int> boxes((size_t)n * 6);
+  std::vector<V3> origins((size_t)n);
   TraceStats total;
-  const int nt = thread_count(threads);
-  std::vector<std::vector<uint32_t>> seen(nt, std::vector<uint32_t>(use_grid ? tracer.n_tri : 0, 0u));
 #pragma omp parallel num_threads(nt)
   {
     TraceStats st;
     TraceCounters cnt;
     NearField near(seen[omp_get_thread_num()]);
+#pragma omp for schedule(dynamic, 16)
+    for (int64_t i = 0; i < n; ++i) {
+      const int64_t r = in.order ? in.order[r0 + i] : r0 + i;
+      const double* nr = in.nrm + 3 * r;
+      const V3 o = receiver_origin(in.pos + 3 * r, nr, in.scale);
+      const int ex = in.exclude ? in.exclude[r] : -1;
+      const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
+      near.build(g, o, nr, ex);
+      origins[i] = o;
+      std::copy(near.box, near.box + 6, boxes.data() + 6 * i);
+      for (int w = 0; w < W; ++w) {
+        uint32_t todo = 0;
+        const int k1 = min_(in.n_dirs, 32 * w + 32);
+        for (int k = 32 * w; k < k1; ++k) {
+          if (!in_front(nr, in.dirs + 3 * k)) { ++st.rays_skipped_hemisphere; continue; }
+          if (m && !get_bit(m, k)) { ++st.rays_skipped_mask; continue; }
+          ++st.rays_traced;
+          if (!near.occludes(g, make_ray(o, dirf[k], in.tmax), dirf[k], cnt)) todo |= bit_mask(k);
+        }
+        pending[(size_t)i * W + w] = todo;
+      }
+    }
+    // the far field: tasks of (word, run of receivers)
+    constexpr int64_t kRun = 256;
+    const int64_t runs = (n + kRun - 1) / kRun;
+#pragma omp for schedule(dynamic, 1) nowait
+    for (int64_t task = 0; task < runs * W; ++task) {
+      const int w = (int)(task % W);
+      const int64_t i0 = (task / W) * kRun, i1 = min_(n, i0 + kRun);
+      uint32_t open[kRun];
+      for (int64_t i = i0; i < i1; ++i) open[i - i0] = 0;
+      const int k1 = min_(in.n_dirs, 32 * w + 32);
+      for (int k = 32 * w; k < k1; ++k)
+        for (int64_t i = i0; i < i1; ++i) {
+          if (!(pending[(size_t)i * W + w] & bit_mask(k))) continue;
+          const int64_t r = in.order ? in.order[r0 + i] : r0 + i;
+          const int ex = in.exclude ? in.exclude[r] : -1;
+          const V3 o = origins[i];
+          if (!occluded_grid_ray(g, make_ray(o, dirf[k], in.tmax), o, dirf[k], in.tmax, ex, boxes.data() + 6 * i, cnt))
+            open[i - i0] |= bit_mask(k);
+        }
+      for (int64_t i = i0; i < i1; ++i) {
+        const int64_t r = in.order ? in.order[r0 + i] : r0 + i;
+        bits[(size_t)r * W + w] = open[i - i0];
+      }
+    }
+    st.tri_tests = cnt.tri_tests;
+    st.cells_visited = cnt.cells_visited;
+    st.tri_repeats = cnt.tri_repeats;
+#pragma omp critical
+    total.add(st);
+  }
+  return total;
+}
+
+}  // namespace
+
+TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, int64_t r0,
+                      int64_t r1, uint32_t* bits, int threads) {
+  if (method == Method::Beam) return trace_beams(grid, in, r0, r1, bits, threads);
+  const int W = words_per_vertex(in.n_dirs);
+  const RayTracer tracer{grid.view(), method, (uint32_t)grid.n_faces()};
+  const bool use_grid = method == Method::Grid && tracer.g.hi[0] >= tracer.g.lo[0];
+  const std::vector<V3> dirf = float_directions(in);
+  TraceStats total;
+  const int nt = thread_count(threads);
+  if (use_grid) {
+    std::vector<std::vector<uint32_t>> seen(nt, std::vector<uint32_t>(tracer.n_tri, 0u));
+    constexpr int64_t kBlock = 8192;  // receivers whose pending rays are kept at once
+    for (int64_t b = r0; b < r1; b += kBlock)
+      total.add(trace_grid_block(tracer, dirf, in, b, min_(r1, b + kBlock), bits, seen, nt));
+    return total;
+  }
+#pragma omp parallel num_threads(nt)
+  {
+    TraceStats st;
+    TraceCounters cnt;
 #pragma omp for schedule(dynamic, 16) nowait
     for (int64_t i = r0; i < r1; ++i) {
       const int64_t r = in.order ? in.order[i] : i;
@@ -354,7 +443,6 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
       const V3 o = receiver_origin(in.pos + 3 * r, n, in.scale);
       const int ex = in.exclude ? in.exclude[r] : -1;
       const uint32_t* m = in.mask ? in.mask + (size_t)r * W : nullptr;
-      if (use_grid) near.build(g, o, n, ex);
       for (int w = 0; w < W; ++w) {
         uint32_t word = 0;
         const int k1 = min_(in.n_dirs, 32 * w + 32);
@@ -362,15 +450,7 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
           if (!in_front(n, in.dirs + 3 * k)) { ++st.rays_skipped_hemisphere; continue; }
           if (m && !get_bit(m, k)) { ++st.rays_skipped_mask; continue; }
           ++st.rays_traced;
-          bool occ;
-          if (use_grid) {
-            const RayPre ray = make_ray(o, dirf[k], in.tmax);
-            occ = near.occludes(g, ray, dirf[k], cnt) ||
-                  occluded_grid_ray(g, ray, o, dirf[k], in.tmax, ex, near.box, cnt);
-          } else {
-            occ = tracer.occluded(o, dirf[k], in.tmax, ex, cnt);
-          }
-          if (!occ) word |= bit_mask(k);
+          if (!tracer.occluded(o, dirf[k], in.tmax, ex, cnt)) word |= bit_mask(k);
         }
         bits[(size_t)r * W + w] = word;
       }
