@@ -343,7 +343,7 @@ namespace {
 // same; a task owns its receivers' word, so no two threads write one. Bunny, two threads: 4.05M of
 // the 4.23M rays reach the grid past the near box (12% of those are blocked there), and the whole
 // bake went 1608-1674 -> 1504-1569 ms against receiver-major order (4 alternating rounds, best of
-// 3; buddha-100k 4-7% over 6 rounds).
+// 3, runs of 64; runs of 256, kept, measured alike; buddha-100k 4-7% over 6 rounds).
 TraceStats trace_grid_block(const RayTracer& tracer, const std::vector<V3>& dirf, const Receivers& in,
                             int64_t r0, int64_t r1, uint32_t* bits, std::vector<std::vector<uint32_t>>& seen,
                             int nt) {
