@@ -58,7 +58,8 @@ elseif(SDPRT_HAVE_CUDA)
   set_target_properties(_core PROPERTIES CUDA_SEPARABLE_COMPILATION OFF)
   target_link_libraries(_core PRIVATE CUDA::cudart_static)
   target_compile_options(_core PRIVATE
-    $<$<COMPILE_LANGUAGE:CUDA>:-fmad=false --expt-relaxed-constexpr -lineinfo -Xcompiler=-fPIC>)
+    $<$<COMPILE_LANGUAGE:CUDA>:-fmad=false -ftz=false -prec-div=true -prec-sqrt=true --expt-relaxed-constexpr
+                               -lineinfo -Xcompiler=-fPIC -Xcompiler=-ffp-contract=off>)
 else()
   nanobind_add_module(_core NB_STATIC ${SDPRT_CPU_SOURCES} cuda_ext/cuda/stubs.cpp)
 endif()

@@ -217,7 +217,8 @@ def test_cuda_grid_mirror_copies_only_what_an_update_changed(seed):
     the update's record of what it changed (cuda_mirror_stats counts the copies and bytes): after
     each small move the same bits and changed words as the host-run rule over the host grid, and
     a fraction of the whole grid's bytes; two updates without a retrace between them, or a move
-    large enough to re-lay the table, copy it whole, with the same bits."""
+    large enough to re-lay the table, copy it whole, with the same bits. Once a step's buffers are
+    made, the same step again allocates nothing on the device."""
     from sdprt import _core, designs
     from sdprt.mesh import area_weighted_normals
     from sdprt.visibility import offset_scale
@@ -283,6 +284,16 @@ def test_cuda_grid_mirror_copies_only_what_an_update_changed(seed):
     step(np.array([40.0, 0.0, 0.0]))  # far away: new cells past the table's room, re-laid
     s = _core.cuda_mirror_stats(g)
     assert s["generation"] == s["full_copies"] + s["incremental"] + 1  # + the update it missed
+    # back over the floor, then one small move back and forth: once the buffers of such a step
+    # are made (the mirror's uploads of its changes, the receivers' rows), it allocates nothing
+    step(v[n_floor:].mean(0) - cur[n_floor:].mean(0))
+    d = np.array([0.03, 0.0, 0.01])
+    allocations = []
+    for k in range(6):
+        step(d if k % 2 == 0 else -d)
+        allocations.append(_core.cuda_mirror_stats(g)["allocations_last"])
+    assert allocations[-3:] == [0, 0, 0], allocations
+    assert _core.cuda_mirror_stats(g)["allocations_total"] > 0
 
 
 @gpu

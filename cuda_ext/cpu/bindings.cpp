@@ -521,13 +521,16 @@ NB_MODULE(_core, m) {
           d["bits_bytes_last"] = s.bits_bytes_last;
           d["inputs_bytes_total"] = s.inputs_bytes_total;
           d["bits_bytes_total"] = s.bits_bytes_total;
+          d["allocations_last"] = s.allocations_last;
+          d["allocations_total"] = s.allocations_total;
           return d;
         },
         "grid"_a,
         "the device's mirror of this grid (cuda_retrace): the generation it mirrors, how often it was copied "
         "whole or brought up to date from one update, and the grid's bytes copied to the device; of the "
         "receivers' side (kept per call site: its bits array and shape), the sets held and the bytes of "
-        "the inputs and of the bits sent (only what differs from what the device holds)");
+        "the inputs and of the bits sent (only what differs from what the device holds); the device "
+        "allocations the last retrace made, and all of them");
   m.def("retrace_rule", device_rule(retrace_rule_host),
         "grid"_a, "positions"_a, "normals"_a, "directions"_a, "bits"_a, "moved"_a, "r0"_a, "r1"_a,
         "tmax"_a, "scale"_a, "exclude"_a = nb::none(), "mask"_a = nb::none(), "order"_a = nb::none(),

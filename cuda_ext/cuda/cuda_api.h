@@ -86,6 +86,10 @@ struct CudaMirrorStats {
   uint64_t bits_bytes_last = 0;     // the bits (the words that differ, with their indices)
   uint64_t inputs_bytes_total = 0;
   uint64_t bits_bytes_total = 0;
+  // device allocations (cudaMalloc) the last retrace made, and all of them: none, once the
+  // buffers a step needs have been made (they are kept and reused, DeviceBuffer::upload)
+  uint64_t allocations_last = 0;
+  uint64_t allocations_total = 0;
 };
 constexpr int kReceiverSets = 8;
 CudaMirrorStats cuda_mirror_stats(const HostGrid& grid);

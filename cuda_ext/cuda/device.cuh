@@ -37,32 +37,46 @@ inline void check(cudaError_t e, const char* what) {
   }
 }
 
+// cudaMalloc calls made by this thread's DeviceBuffers: what cuda_retrace counts of its own
+// (CudaMirrorStats), so that a test can say a step allocates nothing once its buffers are warm.
+inline thread_local uint64_t t_device_allocations = 0;
+
 template <class T>
 struct DeviceBuffer {
   T* p = nullptr;
-  size_t n = 0;
+  size_t n = 0;    // the elements in use
+  size_t cap = 0;  // the elements allocated
   DeviceBuffer() = default;
   explicit DeviceBuffer(size_t count) { alloc(count); }
   void alloc(size_t count) {
     release();
-    n = count;
-    if (count) check(cudaMalloc(&p, count * sizeof(T)), "cudaMalloc");
+    if (count) {
+      check(cudaMalloc(&p, count * sizeof(T)), "cudaMalloc");
+      ++t_device_allocations;
+    }
+    n = cap = count;
   }
   void release() {
     if (p) cudaFree(p);
     p = nullptr;
-    n = 0;
+    n = cap = 0;
   }
+  // nothing in use, the allocation kept
+  void clear() { n = 0; }
   ~DeviceBuffer() { release(); }
   DeviceBuffer(const DeviceBuffer&) = delete;
   DeviceBuffer& operator=(const DeviceBuffer&) = delete;
+  // Into the allocation it has when it fits: a retrace uploads the same small arrays step after
+  // step, and a cudaFree waits for the whole device.
   void upload(const T* h, size_t count) {
-    alloc(count);
+    if (!p || count > cap) alloc(count);
+    else n = count;
     if (count) check(cudaMemcpy(p, h, count * sizeof(T), cudaMemcpyHostToDevice), "upload");
   }
   void swap(DeviceBuffer& o) {
     std::swap(p, o.p);
     std::swap(n, o.n);
+    std::swap(cap, o.cap);
   }
 };
 

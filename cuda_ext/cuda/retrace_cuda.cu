@@ -123,6 +123,13 @@ struct DeviceGridMirror {
   DeviceBuffer<int32_t> objects;
   DeviceBuffer<uint8_t> dist, dirty_dist;
   size_t n_pool = 0;  // entries of the pool in use (its buffer has room to grow)
+  // apply()'s uploads of one update's changes, kept from update to update
+  DeviceBuffer<int64_t> up_slots;
+  DeviceBuffer<uint64_t> up_keys, up_from, up_bricks;
+  DeviceBuffer<uint32_t> up_start, up_count, up_lists;
+  DeviceBuffer<int32_t> up_tris;
+  DeviceBuffer<float> up_corners;
+  DeviceBuffer<uint8_t> up_field;
   CudaMirrorStats stats;
   GridView g{}, dirty{};
   std::mutex busy;  // one retrace at a time over one mirror (the caller has released the GIL)
@@ -199,19 +206,17 @@ void DeviceGridMirror::apply(const HostGrid& h, const GridArrays& a, const HostG
     j += ct[i];
   }
   if (ns) {
-    DeviceBuffer<int64_t> d_at;
-    DeviceBuffer<uint64_t> d_key, d_from;
-    DeviceBuffer<uint32_t> d_st, d_ct, d_val;
-    copy(d_at, c.slots, ns);
-    copy(d_key, key.data(), ns);
-    copy(d_st, st.data(), ns);
-    copy(d_ct, ct.data(), ns);
-    SDPRT_LAUNCH(scatter_slots, blocks_of((int64_t)ns, B), B)(d_at.p, d_key.p, d_st.p, d_ct.p, (int64_t)ns, keys.p,
-                                                              start.p, count.p);
+    copy(up_slots, c.slots, ns);
+    copy(up_keys, key.data(), ns);
+    copy(up_start, st.data(), ns);
+    copy(up_count, ct.data(), ns);
+    SDPRT_LAUNCH(scatter_slots, blocks_of((int64_t)ns, B), B)(up_slots.p, up_keys.p, up_start.p, up_count.p, (int64_t)ns,
+                                                              keys.p, start.p, count.p);
     if (n_entries) {
-      copy(d_from, from.data(), ns);
-      copy(d_val, val.data(), n_entries);
-      SDPRT_LAUNCH(scatter_lists, blocks_of((int64_t)ns, B), B)(d_st.p, d_ct.p, d_from.p, (int64_t)ns, d_val.p, pool.p);
+      copy(up_from, from.data(), ns);
+      copy(up_lists, val.data(), n_entries);
+      SDPRT_LAUNCH(scatter_lists, blocks_of((int64_t)ns, B), B)(up_start.p, up_count.p, up_from.p, (int64_t)ns,
+                                                                up_lists.p, pool.p);
     }
   }
   // the moved triangles' corners
@@ -219,11 +224,9 @@ void DeviceGridMirror::apply(const HostGrid& h, const GridArrays& a, const HostG
     std::vector<float> corners(9 * c.n_tris);
     for (size_t i = 0; i < c.n_tris; ++i)
       std::copy(a.tri + 9 * (size_t)c.tris[i], a.tri + 9 * (size_t)c.tris[i] + 9, corners.data() + 9 * i);
-    DeviceBuffer<int32_t> d_at;
-    DeviceBuffer<float> d_val;
-    copy(d_at, c.tris, c.n_tris);
-    copy(d_val, corners.data(), corners.size());
-    launch_scatter_rows(d_at.p, d_val.p, (int64_t)c.n_tris, 9, tri.p);
+    copy(up_tris, c.tris, c.n_tris);
+    copy(up_corners, corners.data(), corners.size());
+    launch_scatter_rows(up_tris.p, up_corners.p, (int64_t)c.n_tris, 9, tri.p);
   }
   // the distance field's bricks (4 x 4 x 4 cells, 64 bytes: field_index) that hold rewritten cells
   if (c.dist && a.dist) {
@@ -237,11 +240,9 @@ void DeviceGridMirror::apply(const HostGrid& h, const GridArrays& a, const HostG
     std::vector<uint8_t> bytes(64 * brick_at.size());
     for (size_t i = 0; i < brick_at.size(); ++i) std::copy(a.dist + 64 * brick_at[i], a.dist + 64 * brick_at[i] + 64, bytes.data() + 64 * i);
     if (!brick_at.empty()) {
-      DeviceBuffer<uint64_t> d_at;
-      DeviceBuffer<uint8_t> d_val;
-      copy(d_at, brick_at.data(), brick_at.size());
-      copy(d_val, bytes.data(), bytes.size());
-      launch_scatter_rows(d_at.p, d_val.p, (int64_t)brick_at.size(), 64, dist.p);
+      copy(up_bricks, brick_at.data(), brick_at.size());
+      copy(up_field, bytes.data(), bytes.size());
+      launch_scatter_rows(up_bricks.p, up_field.p, (int64_t)brick_at.size(), 64, dist.p);
     }
   }
   check(cudaGetLastError(), "mirror update");
@@ -277,9 +278,9 @@ void DeviceGridMirror::sync(const HostGrid& h) {
   copy(dirty_start, a.dirty_start, a.n_dirty_slots);
   copy(dirty_count, a.dirty_count, a.n_dirty_slots);
   if (a.n_dirty_pool) copy(dirty_pool, a.dirty_pool, a.n_dirty_pool);
-  else dirty_pool.release();
+  else dirty_pool.clear();
   if (a.dirty_dist) copy(dirty_dist, a.dirty_dist, a.n_dirty_dist);
-  else dirty_dist.release();
+  else dirty_dist.clear();
   stats.bytes_last = bytes_;
   stats.bytes_total += bytes_;
 
@@ -422,6 +423,7 @@ TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t
   if (r1 <= r0) return st;
   DeviceGridMirror& m = mirror_of(grid);
   std::lock_guard<std::mutex> lock(m.busy);
+  const uint64_t allocations_before = t_device_allocations;
   m.sync(grid);
   // the receivers' side: only what differs from what the device holds for this call site
   ReceiverSet& rs = m.set_for(bits, R, in.n_dirs);
@@ -501,6 +503,8 @@ TraceStats cuda_retrace(const HostGrid& grid, const Receivers& in, const uint8_t
     std::sort(at.begin(), at.end());
     changed->insert(changed->end(), at.begin(), at.end());
   }
+  m.stats.allocations_last = t_device_allocations - allocations_before;
+  m.stats.allocations_total += m.stats.allocations_last;
   return st;
 }
 

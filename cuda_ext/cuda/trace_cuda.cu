@@ -222,8 +222,12 @@ CudaInfo cuda_info() {
     cudaGetLastError();
     return i;
   }
-  cudaDeviceProp p;
-  if (cudaGetDeviceProperties(&p, 0) == cudaSuccess) i.device = p.name;
+  // once: cudaGetDeviceProperties reads every attribute, and every bake and retrace asks
+  static const std::string name = [] {
+    cudaDeviceProp p;
+    return cudaGetDeviceProperties(&p, 0) == cudaSuccess ? std::string(p.name) : std::string();
+  }();
+  i.device = name;
   i.available = true;
 #if defined(SDPRT_CUDA_EMU)
   i.emulated = true;
@@ -278,6 +282,7 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
   d_v.upload(in.vertices, 3 * (size_t)in.n_vertices);
   d_f.upload(in.faces, 3 * (size_t)nf);
   if (nf) SDPRT_LAUNCH(gather_triangles, blocks(nf), B)(d_v.p, d_f.p, nf, d_tri.p);
+  check(cudaGetLastError(), "gather_triangles");
 
   GridView g{};
   g.origin = lo;
@@ -289,9 +294,11 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
   DeviceBuffer<int> d_ranges(6 * (size_t)nf);
   DeviceBuffer<uint32_t> d_counts(nf + 1), d_offsets(nf + 1);
   if (nf) SDPRT_LAUNCH(count_cells, blocks(nf), B)(g, nf, d_ranges.p, d_counts.p);
+  // a failed launch leaves the counts unset: name it here, not as a count past 2^32 below
+  check(cudaGetLastError(), "count_cells");
   check(cudaMemset(d_counts.p + nf, 0, sizeof(uint32_t)), "memset");
   size_t tmp_bytes = 0;
-  cub::DeviceScan::ExclusiveSum(nullptr, tmp_bytes, d_counts.p, d_offsets.p, nf + 1);
+  check(cub::DeviceScan::ExclusiveSum(nullptr, tmp_bytes, d_counts.p, d_offsets.p, nf + 1), "DeviceScan::ExclusiveSum");
   DeviceBuffer<unsigned char> d_tmp(tmp_bytes + 1);
   {
     // the counts summed on the host in 64 bits: the device's 32-bit prefix sums would wrap past
@@ -301,34 +308,39 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
     uint64_t total = 0;
     for (uint32_t c : counts) total += c;
     check_entry_count(total);
+    // CUB's run-length encoding counts its items in an int, whatever type is passed
+    if (total > (uint64_t)INT32_MAX)
+      throw std::runtime_error("the device grid would hold " + std::to_string(total) +
+                               " entries, more than 2^31 - 1; choose a larger cell size");
   }
-  cub::DeviceScan::ExclusiveSum(d_tmp.p, tmp_bytes, d_counts.p, d_offsets.p, nf + 1);
+  check(cub::DeviceScan::ExclusiveSum(d_tmp.p, tmp_bytes, d_counts.p, d_offsets.p, nf + 1), "DeviceScan::ExclusiveSum");
   uint32_t n_entries = 0;
   check(cudaMemcpy(&n_entries, d_offsets.p + nf, sizeof(uint32_t), cudaMemcpyDeviceToHost), "entries");
   DeviceBuffer<uint64_t> d_keys(n_entries), d_keys_sorted(n_entries);
   DeviceBuffer<uint32_t> d_tris(n_entries), d_tris_sorted(n_entries);
   if (nf) SDPRT_LAUNCH(emit_pairs, blocks(nf), B)(g, d_ranges.p, d_offsets.p, nf, d_keys.p, d_tris.p);
+  check(cudaGetLastError(), "emit_pairs");
   tmp_bytes = 0;
-  cub::DeviceRadixSort::SortPairs(nullptr, tmp_bytes, d_keys.p, d_keys_sorted.p, d_tris.p, d_tris_sorted.p,
-                                  (int64_t)n_entries, 0, 63);
+  check(cub::DeviceRadixSort::SortPairs(nullptr, tmp_bytes, d_keys.p, d_keys_sorted.p, d_tris.p, d_tris_sorted.p,
+                                  (int64_t)n_entries, 0, 63), "DeviceRadixSort::SortPairs");
   d_tmp.alloc(tmp_bytes + 1);
-  cub::DeviceRadixSort::SortPairs(d_tmp.p, tmp_bytes, d_keys.p, d_keys_sorted.p, d_tris.p, d_tris_sorted.p,
-                                  (int64_t)n_entries, 0, 63);
+  check(cub::DeviceRadixSort::SortPairs(d_tmp.p, tmp_bytes, d_keys.p, d_keys_sorted.p, d_tris.p, d_tris_sorted.p,
+                                  (int64_t)n_entries, 0, 63), "DeviceRadixSort::SortPairs");
   DeviceBuffer<uint64_t> d_unique(n_entries + 1);
   DeviceBuffer<uint32_t> d_run_count(n_entries + 1), d_run_start(n_entries + 1);
   DeviceBuffer<int64_t> d_n_runs(1);
   tmp_bytes = 0;
-  cub::DeviceRunLengthEncode::Encode(nullptr, tmp_bytes, d_keys_sorted.p, d_unique.p, d_run_count.p, d_n_runs.p,
-                                     (int64_t)n_entries);
+  check(cub::DeviceRunLengthEncode::Encode(nullptr, tmp_bytes, d_keys_sorted.p, d_unique.p, d_run_count.p, d_n_runs.p,
+                                     (int64_t)n_entries), "DeviceRunLengthEncode::Encode");
   d_tmp.alloc(tmp_bytes + 1);
-  cub::DeviceRunLengthEncode::Encode(d_tmp.p, tmp_bytes, d_keys_sorted.p, d_unique.p, d_run_count.p, d_n_runs.p,
-                                     (int64_t)n_entries);
+  check(cub::DeviceRunLengthEncode::Encode(d_tmp.p, tmp_bytes, d_keys_sorted.p, d_unique.p, d_run_count.p, d_n_runs.p,
+                                     (int64_t)n_entries), "DeviceRunLengthEncode::Encode");
   int64_t n_cells = 0;
   check(cudaMemcpy(&n_cells, d_n_runs.p, sizeof(int64_t), cudaMemcpyDeviceToHost), "cells");
   tmp_bytes = 0;
-  cub::DeviceScan::ExclusiveSum(nullptr, tmp_bytes, d_run_count.p, d_run_start.p, n_cells);
+  check(cub::DeviceScan::ExclusiveSum(nullptr, tmp_bytes, d_run_count.p, d_run_start.p, n_cells), "DeviceScan::ExclusiveSum");
   d_tmp.alloc(tmp_bytes + 1);
-  cub::DeviceScan::ExclusiveSum(d_tmp.p, tmp_bytes, d_run_count.p, d_run_start.p, n_cells);
+  check(cub::DeviceScan::ExclusiveSum(d_tmp.p, tmp_bytes, d_run_count.p, d_run_start.p, n_cells), "DeviceScan::ExclusiveSum");
   const uint32_t mask = (uint32_t)(next_pow2(2 * (size_t)n_cells + 1) - 1);
   DeviceBuffer<uint64_t> d_table((size_t)mask + 1);
   DeviceBuffer<uint32_t> d_start((size_t)mask + 1), d_count((size_t)mask + 1);
@@ -369,9 +381,12 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
   DeviceBuffer<uint32_t> d_bits((size_t)in.n_recv * W);
   DeviceBuffer<unsigned long long> d_cnt(2);
   check(cudaMemset(d_cnt.p, 0, 2 * sizeof(unsigned long long)), "memset");
-  // about 2^22 rays a launch keeps each launch far below any watchdog limit
+  // about 2^22 rays a launch keeps each launch far below any watchdog limit; the near-field kernel
+  // runs a warp per receiver, so it gets at least 2^15 of them (4 x an H100's 132 SMs x 64 warps
+  // resident) lest a launch at large t leave most of the device idle
+  const int64_t per_rays = std::max<int64_t>(1, (int64_t)(1 << 22) / (32 * W));
   const int64_t per_launch = in.launch_receivers > 0 ? in.launch_receivers
-                                                     : std::max<int64_t>(1, (int64_t)(1 << 22) / (32 * W));
+                                                     : (in.near_field ? std::max<int64_t>(per_rays, 1 << 15) : per_rays);
   double ms = 0;
   for (int64_t r0 = 0; r0 < in.n_recv; r0 += per_launch) {
     const int64_t r1 = std::min(in.n_recv, r0 + per_launch);
