@@ -65,3 +65,42 @@ def test_whole_bakes_without_embree_say_why(monkeypatch):
     assert "round_sweep_ratio" not in row and row["rounds"] == 2
     text = "\n".join(report.methods_section({"whole": [row], "methods": [], "machine": {"embree": row["embree"]}}))
     assert "Embree through Open3D is absent: Open3D (Embree) is not installed: test" in text
+
+
+def test_gpu_benchmark_keeps_each_row_and_says_why_a_row_failed(tmp_path, monkeypatch):
+    """The GPU benchmark (tools/gpu-check.sh runs it on a lent machine with minutes to spare) hands
+    every row over as it is measured, so that a run cut short keeps what it measured, and a row that
+    fails is kept with its error while the rest go on: without a device every row says why; on a
+    device (or the emulated one) the bits equal the cpu backend's."""
+    import sdprt
+    from sdprt import cuda_backend
+    from sdprt.bench import gpu
+
+    ref = tmp_path / "reference"
+    ref.mkdir()
+    ball = trimesh.creation.icosphere(subdivisions=1, radius=0.3)
+    ball.apply_translation([0, 0.4, 0])
+    trimesh.util.concatenate([ball, trimesh.creation.box((2, 0.1, 2))]).export(ref / "tiny.ply")
+    rows_so_far, seen = [], []
+    rows = gpu.run(tmp_path, ts=(5,), repeat=1, names=("tiny",), subdivide_to=0, rows=rows_so_far,
+                   on_row=lambda: seen.append(len(rows_so_far)))
+    assert rows is rows_so_far and seen == [1, 2]
+    assert [r["kernel"] for r in rows] == ["warp per word", "near field in shared memory"]
+    if sdprt.backends()["cuda"]["available"]:
+        assert all(r["bits_equal_cpu"] and "error" not in r for r in rows), rows
+    else:
+        assert all(r["error"].startswith("RuntimeError: CUDA backend cannot run") for r in rows), rows
+    # a failure in one row leaves the next one measured
+    real = cuda_backend.bake
+    calls = []
+
+    def flaky(*a, **k):
+        calls.append(1)
+        if len(calls) == 1:
+            raise RuntimeError("CUDA error in trace launch: test")
+        return real(*a, **k)
+
+    monkeypatch.setattr(cuda_backend, "bake", flaky)
+    rows = gpu.run(tmp_path, ts=(5,), repeat=1, names=("tiny",), subdivide_to=0, cpu_check=False)
+    assert rows[0]["error"] == "RuntimeError: CUDA error in trace launch: test" and len(rows) == 2
+    assert "failed: RuntimeError: CUDA error in trace launch: test" in gpu.table(rows)

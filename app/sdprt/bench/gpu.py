@@ -22,46 +22,76 @@ def subdivided(mesh, target_faces: int):
     return from_arrays(t.vertices, t.faces, name=f"{mesh.name}-{len(t.faces) // 1000}k")
 
 
-def run(shared: Path, ts=(21, 50), repeat: int = 3, cpu_check: bool = True) -> list[dict]:
-    from .. import cuda_backend, designs
-    from .. import visibility as V
+MESHES = ("spot", "stanford-bunny", "buddha-100k")
+
+
+def run(shared: Path, ts=(21, 50), repeat: int = 3, cpu_check: bool = True, rows: list | None = None,
+        on_row=None, names=MESHES, subdivide_to: int = 1_600_000) -> list[dict]:
+    """The bake rows, appended to `rows`; on_row() after each, so that a run cut short (the device
+    machine's time limit) leaves what it measured. A row that fails is kept with its error, and
+    the run goes on. names: meshes of shared/reference."""
+    from .. import designs
     from ..mesh import load_mesh
 
-    meshes = [load_mesh(shared / "reference" / f"{n}.ply") for n in ("spot", "stanford-bunny", "buddha-100k")]
-    meshes.append(subdivided(meshes[-1], 1_600_000))
-    rows = []
+    meshes = [load_mesh(shared / "reference" / f"{n}.ply") for n in names]
+    if subdivide_to:  # the last mesh cut to about this many faces, past what the cpu is run on
+        meshes.append(subdivided(meshes[-1], subdivide_to))
+    rows = [] if rows is None else rows
     cpu_bits: dict = {}
     for m in meshes:
         for t, near in ((t, near) for t in ts for near in (False, True)):
             x, w = designs.load(t)
-            best = None
-            for _ in range(repeat):
-                bits, s = cuda_backend.bake(m, x, progress=False, near_field=near)
-                if best is None or s["seconds_build"] + s["seconds_trace"] < best[1]["seconds_build"] + best[1]["seconds_trace"]:
-                    best = (bits, s)
-            bits, s = best
-            row = {"mesh": m.name, "vertices": m.n_vertices, "faces": m.n_faces, "t": t, "N": len(x),
-                   "rays": int(s["rays_traced"]), "ms_build": 1e3 * s["seconds_build"],
-                   "ms_trace": 1e3 * s["seconds_trace"],
-                   "mrays_per_s": s["rays_traced"] / max(s["seconds_trace"], 1e-12) / 1e6,
-                   "device": s["device"], "launches": s["launches"],
-                   "kernel": "near field in shared memory" if near else "warp per word"}
-            if cpu_check and m.n_faces <= 200_000:
-                if (m.name, t) not in cpu_bits:
-                    t0 = time.perf_counter()
-                    c = V.bake(m.vertices, m.faces, m.normals, x, w, backend="cpu", progress=False)
-                    cpu_bits[m.name, t] = (c.bits, 1e3 * (time.perf_counter() - t0))
-                ref, ms = cpu_bits[m.name, t]
-                row["ms_cpu_total"] = ms
-                row["bits_equal_cpu"] = bool(np.array_equal(ref, bits))
+            try:
+                row = _bake_row(m, x, w, t, near, repeat, cpu_check, cpu_bits)
+            except Exception as e:  # noqa: BLE001 - reported in the row, the rest still measured
+                row = {"mesh": m.name, "vertices": m.n_vertices, "faces": m.n_faces, "t": t, "N": len(x),
+                       "kernel": _kernel(near), "error": f"{type(e).__name__}: {e}"}
             rows.append(row)
             print(json.dumps(row), flush=True)
+            if on_row:
+                on_row()
     return rows
 
 
+def _kernel(near: bool) -> str:
+    return "near field in shared memory" if near else "warp per word"
+
+
+def _bake_row(m, x, w, t: int, near: bool, repeat: int, cpu_check: bool, cpu_bits: dict) -> dict:
+    """One mesh, design and kernel: the best of `repeat` device bakes, and the cpu's bits beside it."""
+    from .. import cuda_backend
+    from .. import visibility as V
+
+    best = None
+    for _ in range(repeat):
+        bits, s = cuda_backend.bake(m, x, progress=False, near_field=near)
+        if best is None or s["seconds_build"] + s["seconds_trace"] < best[1]["seconds_build"] + best[1]["seconds_trace"]:
+            best = (bits, s)
+    bits, s = best
+    # ms_build is the build's wall time on the device's stream, its uploads and read-backs included
+    row = {"mesh": m.name, "vertices": m.n_vertices, "faces": m.n_faces, "t": t, "N": len(x),
+           "rays": int(s["rays_traced"]), "ms_build": 1e3 * s["seconds_build"],
+           "ms_trace": 1e3 * s["seconds_trace"],
+           "mrays_per_s": s["rays_traced"] / max(s["seconds_trace"], 1e-12) / 1e6,
+           "device": s["device"], "launches": s["launches"], "kernel": _kernel(near)}
+    if cpu_check and m.n_faces <= 200_000:
+        if (m.name, t) not in cpu_bits:
+            t0 = time.perf_counter()
+            c = V.bake(m.vertices, m.faces, m.normals, x, w, backend="cpu", progress=False)
+            cpu_bits[m.name, t] = (c.bits, 1e3 * (time.perf_counter() - t0))
+        ref, ms = cpu_bits[m.name, t]
+        row["ms_cpu_total"] = ms
+        row["bits_equal_cpu"] = bool(np.array_equal(ref, bits))
+    return row
+
+
 def table(rows) -> str:
-    out = ["| mesh | F | t | kernel | rays | build ms | trace ms | Mrays/s | = cpu |", "|---|---|---|---|---|---|---|---|---|"]
+    out = ["| mesh | F | t | kernel | rays | build ms (wall, with uploads) | trace ms | Mrays/s | = cpu |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        if "error" in r:
+            out.append(f"| {r['mesh']} | {r['faces']} | {r['t']} | {r['kernel']} | failed: {r['error']} | | | | |")
+            continue
         out.append(f"| {r['mesh']} | {r['faces']} | {r['t']} | {r['kernel']} | {r['rays']} | {r['ms_build']:.2f} | {r['ms_trace']:.2f} | "
                    f"{r['mrays_per_s']:.0f} | {r.get('bits_equal_cpu', '-')} |")
     return "\n".join(out)
@@ -80,10 +110,20 @@ def main(argv=None) -> int:
     if not st["available"]:
         print(f"GPU benchmark not run: {st['reason']}")
         return 2
-    rows = run(a.shared, cpu_check=not a.no_cpu)
+    rows: list = []
+    inc: list = []
+
+    def save():
+        # after every row: a run cut short keeps what it measured (written whole, then renamed)
+        if a.json:
+            tmp = a.json.with_suffix(a.json.suffix + ".tmp")
+            tmp.write_text(json.dumps({"bake": rows, "incremental": inc}, indent=1))
+            tmp.replace(a.json)
+
+    run(a.shared, cpu_check=not a.no_cpu, rows=rows, on_row=save)
+    ok = [r for r in rows if "error" not in r]
     if rows:
-        print(f"\nGPU: {rows[0]['device']}\n" + table(rows))
-    inc = []
+        print(f"\nGPU: {ok[0]['device'] if ok else '?'}\n" + table(rows))
     if not a.no_incremental:
         # issue 7 on the device: one incremental step against a full rebake, cpu and cuda side by side
         from ..mesh import load_mesh
@@ -92,10 +132,13 @@ def main(argv=None) -> int:
         bunny = load_mesh(a.shared / "reference" / "stanford-bunny.ply")
         for motion in ("bulge", "rigid"):
             for backend in ("cpu", "cuda"):
-                inc += incremental.run(bunny, fractions=(0.01, 0.05, 0.2), backend=backend, motion=motion)
+                try:
+                    inc += incremental.run(bunny, fractions=(0.01, 0.05, 0.2), backend=backend, motion=motion)
+                except Exception as e:  # noqa: BLE001 - said, and the other rows still measured
+                    print(f"incremental {motion} on {backend} failed: {type(e).__name__}: {e}", flush=True)
+                save()
         print("\nIncremental update (stanford-bunny, t = 21)\n" + incremental.table(inc))
-    if a.json:
-        a.json.write_text(json.dumps({"bake": rows, "incremental": inc}, indent=1))
+    save()
     return 0
 
 
