@@ -29,6 +29,38 @@ void TraceStats::add(const TraceStats& o) {
 
 namespace {
 
+// The nodes as float directions by coordinate, padded to whole words with zero directions (never
+// in front, so whatever a cone says of them is masked), and near_may_hit for a word of them.
+class NodeFloats {
+ public:
+  explicit NodeFloats(const std::vector<V3>& d) {
+    const size_t m = 32 * (((size_t)d.size() + 31) / 32);
+    x_.assign(m, 0.f), y_.assign(m, 0.f), z_.assign(m, 0.f);
+    for (size_t k = 0; k < d.size(); ++k) x_[k] = d[k].x, y_[k] = d[k].y, z_[k] = d[k].z;
+  }
+  // bit j: near_may_hit(a, b, c, t, node 32 w + j)
+  uint32_t cone_word(float a, float b, float c, float t, int w) const {
+    const size_t k0 = 32 * (size_t)w;
+    uint32_t f = 0;
+#if defined(__SSE2__)
+    // ((a x + b y) + c z) >= t on four nodes a step: mulps, addps and cmpps round and compare as
+    // the scalar products, sums and >= do
+    const __m128 A = _mm_set1_ps(a), B = _mm_set1_ps(b), C = _mm_set1_ps(c), T = _mm_set1_ps(t);
+    for (int j = 0; j < 32; j += 4) {
+      const __m128 v = _mm_add_ps(_mm_add_ps(_mm_mul_ps(A, _mm_loadu_ps(&x_[k0 + j])), _mm_mul_ps(B, _mm_loadu_ps(&y_[k0 + j]))),
+                                  _mm_mul_ps(C, _mm_loadu_ps(&z_[k0 + j])));
+      f |= (uint32_t)_mm_movemask_ps(_mm_cmpge_ps(v, T)) << j;
+    }
+#else
+    for (int j = 0; j < 32; ++j) f |= (uint32_t)near_may_hit(a, b, c, t, V3{x_[k0 + j], y_[k0 + j], z_[k0 + j]}) << j;
+#endif
+    return f;
+  }
+
+ private:
+  std::vector<float> x_, y_, z_;
+};
+
 // The near field on the host (include/sdprt/trace.h has the concept and the per-triangle code):
 // the ids of the triangles around a receiver, each once, with their cones in arrays.
 struct NearField {
@@ -73,14 +105,26 @@ struct NearField {
         }
   }
 
-  bool occludes(const GridView& g, const RayPre& r, V3 d, TraceCounters& cnt) const {
+  // The rays `rays` (bit j: node 32 w + j, prepared in ray[j]) against the field: the bits of those
+  // some triangle blocks. Triangle by triangle, each against the rays its cone admits and no
+  // earlier triangle blocked, so that each ray meets the triangles in the field's order and stops
+  // at its first hit, as one ray at a time would: the same tests. The cones are decided for the
+  // word's 32 nodes at once (NodeFloats), the same float products and sums as near_may_hit's, in
+  // its order, so the same admissions; one ray at a time, the cone checks (about 50 a ray, their
+  // branches unpredictable) had been most of the near fields' time: bunny, 2 threads, the near
+  // pass 476-526 ms, of which 123 building the fields.
+  uint32_t blocked(const GridView& g, const NodeFloats& nodes, int w, uint32_t rays, const RayPre* ray,
+                   TraceCounters& cnt) const {
+    uint32_t hit = 0;
     const size_t m = ids.size();
-    for (size_t i = 0; i < m; ++i) {
-      if (!near_may_hit(ax[i], ay[i], az[i], cmin[i], d)) continue;
-      ++cnt.tri_tests;
-      if (hit_any(r, g.tri + 9 * (size_t)ids[i])) return true;
+    for (size_t i = 0; i < m && (rays & ~hit); ++i) {
+      for (uint32_t q = nodes.cone_word(ax[i], ay[i], az[i], cmin[i], w) & rays & ~hit; q; q &= q - 1) {
+        const int j = __builtin_ctz(q);
+        ++cnt.tri_tests;
+        if (hit_any(ray[j], g.tri + 9 * (size_t)ids[i])) hit |= 1u << j;
+      }
     }
-    return false;
+    return hit;
   }
 };
 
@@ -353,12 +397,15 @@ TraceStats trace_grid_block(const RayTracer& tracer, const std::vector<V3>& dirf
   std::vector<uint32_t> pending((size_t)n * W);
   std::vector<int> boxes((size_t)n * 6);
   std::vector<V3> origins((size_t)n);
+  const NodeWords nodes(in.dirs, in.n_dirs);
+  const NodeFloats cone_nodes(dirf);
   TraceStats total;
 #pragma omp parallel num_threads(nt)
   {
     TraceStats st;
     TraceCounters cnt;
     NearField near(seen[omp_get_thread_num()]);
+    RayPre ray[32];
 #pragma omp for schedule(dynamic, 16)
     for (int64_t i = 0; i < n; ++i) {
       const int64_t r = in.order ? in.order[r0 + i] : r0 + i;
@@ -370,15 +417,15 @@ TraceStats trace_grid_block(const RayTracer& tracer, const std::vector<V3>& dirf
       origins[i] = o;
       std::copy(near.box, near.box + 6, boxes.data() + 6 * i);
       for (int w = 0; w < W; ++w) {
-        uint32_t todo = 0;
-        const int k1 = min_(in.n_dirs, 32 * w + 32);
-        for (int k = 32 * w; k < k1; ++k) {
-          if (!in_front(nr, in.dirs + 3 * k)) { ++st.rays_skipped_hemisphere; continue; }
-          if (m && !get_bit(m, k)) { ++st.rays_skipped_mask; continue; }
-          ++st.rays_traced;
-          if (!near.occludes(g, make_ray(o, dirf[k], in.tmax), dirf[k], cnt)) todo |= bit_mask(k);
+        const uint32_t F = front_of(in, nodes, r, w), M = m ? m[w] : ~0u, todo = F & M;
+        st.rays_skipped_hemisphere += popc(valid_bits(in.n_dirs, w) & ~F);
+        st.rays_skipped_mask += popc(F & ~M);
+        st.rays_traced += popc(todo);
+        for (uint32_t q = todo; q; q &= q - 1) {
+          const int j = __builtin_ctz(q);
+          ray[j] = make_ray(o, dirf[32 * w + j], in.tmax);
         }
-        pending[(size_t)i * W + w] = todo;
+        pending[(size_t)i * W + w] = todo & ~near.blocked(g, cone_nodes, w, todo, ray, cnt);
       }
     }
     // the far field: tasks of (word, run of receivers)
