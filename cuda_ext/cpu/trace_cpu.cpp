@@ -29,6 +29,13 @@ void TraceStats::add(const TraceStats& o) {
 
 namespace {
 
+// A thread's traversal counters into its stats.
+void add_counters(TraceStats& st, const TraceCounters& cnt) {
+  st.tri_tests += cnt.tri_tests;
+  st.cells_visited += cnt.cells_visited;
+  st.tri_repeats += cnt.tri_repeats;
+}
+
 // The nodes as float directions by coordinate, padded to whole words with zero directions (never
 // in front, so whatever a cone says of them is masked), and near_may_hit for a word of them.
 class NodeFloats {
@@ -452,9 +459,7 @@ TraceStats trace_grid_block(const RayTracer& tracer, const std::vector<V3>& dirf
         bits[(size_t)r * W + w] = open[i - i0];
       }
     }
-    st.tri_tests = cnt.tri_tests;
-    st.cells_visited = cnt.cells_visited;
-    st.tri_repeats = cnt.tri_repeats;
+    add_counters(st, cnt);
 #pragma omp critical
     total.add(st);
   }
@@ -502,9 +507,7 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
         bits[(size_t)r * W + w] = word;
       }
     }
-    st.tri_tests = cnt.tri_tests;
-    st.cells_visited = cnt.cells_visited;
-    st.tri_repeats = cnt.tri_repeats;
+    add_counters(st, cnt);
 #pragma omp critical
     total.add(st);
   }
