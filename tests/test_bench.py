@@ -67,7 +67,7 @@ def test_whole_bakes_without_embree_say_why(monkeypatch):
     assert "Embree through Open3D is absent: Open3D (Embree) is not installed: test" in text
 
 
-def test_gpu_benchmark_keeps_each_row_and_says_why_a_row_failed(tmp_path, monkeypatch):
+def test_cuda_benchmark_keeps_each_row_and_says_why_a_row_failed(tmp_path, monkeypatch):
     """The GPU benchmark (tools/gpu-check.sh runs it on a lent machine with minutes to spare) hands
     every row over as it is measured, so that a run cut short keeps what it measured, and a row that
     fails is kept with its error while the rest go on: without a device every row says why; on a
