@@ -104,6 +104,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-cpu", action="store_true")
     ap.add_argument("--no-incremental", action="store_true", help="skip the incremental-update rows")
     a = ap.parse_args(argv)
+    from ..atomic import atomic_file
     from ..backend_info import status
 
     st = status("cuda")
@@ -114,11 +115,10 @@ def main(argv=None) -> int:
     inc: list = []
 
     def save():
-        # after every row: a run cut short keeps what it measured (written whole, then renamed)
+        # after every row: a run cut short keeps what it measured, in a file never half written
         if a.json:
-            tmp = a.json.with_suffix(a.json.suffix + ".tmp")
-            tmp.write_text(json.dumps({"bake": rows, "incremental": inc}, indent=1))
-            tmp.replace(a.json)
+            with atomic_file(a.json) as f:
+                f.write(json.dumps({"bake": rows, "incremental": inc}, indent=1).encode())
 
     run(a.shared, cpu_check=not a.no_cpu, rows=rows, on_row=save)
     ok = [r for r in rows if "error" not in r]
