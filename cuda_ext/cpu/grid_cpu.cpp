@@ -102,9 +102,10 @@ void check_entries_lower_bound(const float* tri, int64_t n_faces, float cell, si
                  "choose a larger cell size");
 }
 
-void check_entry_count(uint64_t n_entries) {
-  if (n_entries > 0xffffffffull)
-    throw std::invalid_argument("grid would hold more than 2^32 entries; choose a larger cell size");
+void check_entry_count(uint64_t n_entries, uint64_t limit) {
+  if (n_entries > limit)
+    throw std::invalid_argument("grid would hold " + std::to_string(n_entries) + " entries, more than the " +
+                                std::to_string(limit) + " it can index; choose a larger cell size");
 }
 
 namespace {

@@ -201,7 +201,8 @@ float auto_cell_size(const float* tri, int64_t n_faces, V3 lo, V3 hi);
 // cell too small for the extent lo..hi (the cell keys hold 2^21 cells an axis), and a grid of
 // 2^32 entries or more (the lists are indexed in 32 bits).
 void check_cell_size(V3 lo, V3 hi, float cell);
-void check_entry_count(uint64_t n_entries);
+// limit: the lists' 32-bit indices (the host's), or less where a library counts in int (the device's CUB)
+void check_entry_count(uint64_t n_entries, uint64_t limit = 0xffffffffull);
 // At least how many (cell, triangle) entries a grid of these triangles (F x 9 floats) holds at
 // this cell size.
 double entries_lower_bound(const float* tri, int64_t n_faces, float cell);

@@ -395,17 +395,17 @@ namespace {
 // the 4.23M rays reach the grid past the near box (12% of those are blocked there), and the whole
 // bake went 1608-1674 -> 1504-1569 ms against receiver-major order (4 alternating rounds, best of
 // 3, runs of 64; runs of 256, kept, measured alike; buddha-100k 4-7% over 6 rounds).
-TraceStats trace_grid_block(const RayTracer& tracer, const std::vector<V3>& dirf, const Receivers& in,
-                            int64_t r0, int64_t r1, uint32_t* bits, std::vector<std::vector<uint32_t>>& seen,
-                            int nt) {
+TraceStats trace_grid_block(const RayTracer& tracer, const std::vector<V3>& dirf, const NodeWords& nodes,
+                            const NodeFloats& cone_nodes, const Receivers& in, int64_t r0, int64_t r1, uint32_t* bits,
+                            std::vector<std::vector<uint32_t>>& seen, int nt) {
   const int W = words_per_vertex(in.n_dirs);
   const GridView& g = tracer.g;
   const int64_t n = r1 - r0;
   std::vector<uint32_t> pending((size_t)n * W);
   std::vector<int> boxes((size_t)n * 6);
   std::vector<V3> origins((size_t)n);
-  const NodeWords nodes(in.dirs, in.n_dirs);
-  const NodeFloats cone_nodes(dirf);
+  std::vector<int64_t> recv((size_t)n);  // the block's receivers, in the processing order
+  for (int64_t i = 0; i < n; ++i) recv[i] = in.order ? in.order[r0 + i] : r0 + i;
   TraceStats total;
 #pragma omp parallel num_threads(nt)
   {
@@ -415,7 +415,7 @@ TraceStats trace_grid_block(const RayTracer& tracer, const std::vector<V3>& dirf
     RayPre ray[32];
 #pragma omp for schedule(dynamic, 16)
     for (int64_t i = 0; i < n; ++i) {
-      const int64_t r = in.order ? in.order[r0 + i] : r0 + i;
+      const int64_t r = recv[i];
       const double* nr = in.nrm + 3 * r;
       const V3 o = receiver_origin(in.pos + 3 * r, nr, in.scale);
       const int ex = in.exclude ? in.exclude[r] : -1;
@@ -448,16 +448,12 @@ TraceStats trace_grid_block(const RayTracer& tracer, const std::vector<V3>& dirf
       for (int k = 32 * w; k < k1; ++k)
         for (int64_t i = i0; i < i1; ++i) {
           if (!(pending[(size_t)i * W + w] & bit_mask(k))) continue;
-          const int64_t r = in.order ? in.order[r0 + i] : r0 + i;
-          const int ex = in.exclude ? in.exclude[r] : -1;
+          const int ex = in.exclude ? in.exclude[recv[i]] : -1;
           const V3 o = origins[i];
           if (!occluded_grid_ray(g, make_ray(o, dirf[k], in.tmax), o, dirf[k], in.tmax, ex, boxes.data() + 6 * i, cnt))
             open[i - i0] |= bit_mask(k);
         }
-      for (int64_t i = i0; i < i1; ++i) {
-        const int64_t r = in.order ? in.order[r0 + i] : r0 + i;
-        bits[(size_t)r * W + w] = open[i - i0];
-      }
+      for (int64_t i = i0; i < i1; ++i) bits[(size_t)recv[i] * W + w] = open[i - i0];
     }
     add_counters(st, cnt);
 #pragma omp critical
@@ -479,9 +475,11 @@ TraceStats trace_host(const HostGrid& grid, Method method, const Receivers& in, 
   const int nt = thread_count(threads);
   if (use_grid) {
     std::vector<std::vector<uint32_t>> seen(nt, std::vector<uint32_t>(tracer.n_tri, 0u));
+    const NodeWords nodes(in.dirs, in.n_dirs);
+    const NodeFloats cone_nodes(dirf);
     constexpr int64_t kBlock = 8192;  // receivers whose pending rays are kept at once
     for (int64_t b = r0; b < r1; b += kBlock)
-      total.add(trace_grid_block(tracer, dirf, in, b, min_(r1, b + kBlock), bits, seen, nt));
+      total.add(trace_grid_block(tracer, dirf, nodes, cone_nodes, in, b, min_(r1, b + kBlock), bits, seen, nt));
     return total;
   }
 #pragma omp parallel num_threads(nt)

@@ -307,11 +307,8 @@ CudaBakeStats cuda_bake(const CudaBakeInput& in, uint32_t* bits,
     if (nf) check(cudaMemcpy(counts.data(), d_counts.p, nf * sizeof(uint32_t), cudaMemcpyDeviceToHost), "counts");
     uint64_t total = 0;
     for (uint32_t c : counts) total += c;
-    check_entry_count(total);
     // CUB's run-length encoding counts its items in an int, whatever type is passed
-    if (total > (uint64_t)INT32_MAX)
-      throw std::runtime_error("the device grid would hold " + std::to_string(total) +
-                               " entries, more than 2^31 - 1; choose a larger cell size");
+    check_entry_count(total, (uint64_t)INT32_MAX);
   }
   check(cub::DeviceScan::ExclusiveSum(d_tmp.p, tmp_bytes, d_counts.p, d_offsets.p, nf + 1), "DeviceScan::ExclusiveSum");
   uint32_t n_entries = 0;
