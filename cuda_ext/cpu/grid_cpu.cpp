@@ -185,12 +185,12 @@ struct BoxCells {
     float cx[68], cy[68], cz[68];
     for (int i = 0; i < n; ++i) {
       const int row = i / nx;
-      cx[i] = g.origin.x + ((float)(lo[0] + i - row * nx) + 0.5f) * g.cell;
-      cy[i] = g.origin.y + ((float)(lo[1] + row % ny) + 0.5f) * g.cell;
-      cz[i] = g.origin.z + ((float)(lo[2] + row / ny) + 0.5f) * g.cell;
+      cx[i] = cell_centre(g, lo[0] + i - row * nx, 0);
+      cy[i] = cell_centre(g, lo[1] + row % ny, 1);
+      cz[i] = cell_centre(g, lo[2] + row / ny, 2);
     }
     for (int i = n; i < ((n + 3) & ~3); ++i) cx[i] = cx[0], cy[i] = cy[0], cz[i] = cz[0];
-    const float h = g.cell * (0.5f + kCellPad);
+    const float h = grown_half_cell(g);
     const V3 a = load_v3(p), b = load_v3(p + 3), c = load_v3(p + 6);
     for (int i = 0; i < n; i += 4) m |= (uint64_t)tri_box_overlap4(cx + i, cy + i, cz + i, h, a, b, c) << i;
     if (n < 64) m &= (1ull << n) - 1;

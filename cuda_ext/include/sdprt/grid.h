@@ -79,6 +79,12 @@ SDPRT_HD void triangle_cells(const GridView& g, V3 a, V3 b, V3 c, int* lo, int* 
   hi[2] = cell_coord(mx.z + pad, g.origin.z, g.inv_cell);
 }
 
+// The centre of cell c along axis a, and half the edge of a cell grown by kCellPad: the box a
+// triangle's overlap is tested against, by for_each_cell and by the host's four-lane twin
+// (cpu/grid_cpu.cpp, BoxCells), which must test the same boxes.
+SDPRT_HD float cell_centre(const GridView& g, int c, int a) { return g.origin[a] + ((float)c + 0.5f) * g.cell; }
+SDPRT_HD float grown_half_cell(const GridView& g) { return g.cell * (0.5f + kCellPad); }
+
 // Triangle/box overlap by separating axes (T. Akenine-Möller, "Fast 3D Triangle-Box Overlap
 // Testing", JGT 6(1), 2001). Used with boxes grown by kCellPad, which dwarfs its rounding.
 // The host's build runs it four cells at a time (cpu/grid_cpu.cpp, tri_box_overlap4), with these
@@ -177,12 +183,12 @@ SDPRT_HD int64_t for_each_cell(const GridView& g, V3 a, V3 b, V3 c, const int* l
     f(lo[0], lo[1], lo[2]);
     return 1;
   }
-  const float h = g.cell * (0.5f + kCellPad);
+  const float h = grown_half_cell(g);
   const bool by_rows = (int64_t)(hi[0] - lo[0] + 1) * (hi[1] - lo[1] + 1) * (hi[2] - lo[2] + 1) > 64;
   const float slab = h + g.cell * 0.0625f;  // the grown cells and a margin far above rounding
   int64_t n = 0;  // a large triangle at a fine cell covers more than 2^31
   for (int z = lo[2]; z <= hi[2]; ++z) {
-    const float cz = g.origin.z + ((float)z + 0.5f) * g.cell;
+    const float cz = cell_centre(g, z, 2);
     int y0 = lo[1], y1 = hi[1];
     if (by_rows) {  // only the rows the triangle's part in this layer can reach: a sliver's box is
                     // a vast square of rows, its layer a few
@@ -194,14 +200,14 @@ SDPRT_HD int64_t for_each_cell(const GridView& g, V3 a, V3 b, V3 c, const int* l
     for (int y = y0; y <= y1; ++y) {
       int x0 = lo[0], x1 = hi[0];
       if (by_rows) {
-        const float cy = g.origin.y + ((float)y + 0.5f) * g.cell;
+        const float cy = cell_centre(g, y, 1);
         float xa, xb;
         if (!slab_extent_x(a, b, c, cy - slab, cy + slab, cz - slab, cz + slab, xa, xb)) continue;
         x0 = max_(lo[0], cell_coord(xa - slab, g.origin.x, g.inv_cell) - 1);
         x1 = min_(hi[0], cell_coord(xb + slab, g.origin.x, g.inv_cell) + 1);
       }
       for (int x = x0; x <= x1; ++x) {
-        const V3 centre{g.origin.x + ((float)x + 0.5f) * g.cell, g.origin.y + ((float)y + 0.5f) * g.cell, cz};
+        const V3 centre{cell_centre(g, x, 0), cell_centre(g, y, 1), cz};
         if (tri_box_overlap(centre, h, a, b, c)) {
           f(x, y, z);
           ++n;
