@@ -95,7 +95,16 @@ class Case:
                                "normals", "bound", "ao"]))
         v, f = self.mesh()
         finite = np.isfinite(v).all(axis=1)
-        ext = float(np.ptp(v[finite], axis=0).max()) if finite.any() else 1.0
+        # the extent of the corners the grid bins (the faces' vertices, where the indices are in
+        # range), which decides how many cells a cell size makes: the vertices' own extent can be far
+        # larger, and a "far too fine" cell then made a legal grid of ~10^8 entries (seed 2425, case
+        # 1189: two minutes)
+        used = np.zeros(len(v), bool)
+        if f.ndim == 2 and f.size and np.issubdtype(f.dtype, np.integer):
+            ok = ((f >= 0) & (f < len(v))).all(axis=1)
+            used[f[ok].ravel()] = True
+        corners = finite & used if (finite & used).any() else finite
+        ext = float(np.ptp(v[corners], axis=0).max()) if corners.any() else 1.0
         bulk = float(np.percentile(np.abs(v[finite] - np.median(v[finite], axis=0)), 90)) if finite.any() else 1.0
         cell = 0.0
         if rng.random() < 0.4:
