@@ -67,6 +67,24 @@ def test_whole_bakes_without_embree_say_why(monkeypatch):
     assert "Embree through Open3D is absent: Open3D (Embree) is not installed: test" in text
 
 
+def test_unseen_meshes_keep_brutes_bits_and_their_bits_far_from_the_origin(monkeypatch):
+    # The cpu backend on the benchmark's procedural meshes (their small forms): brute's bits on a
+    # subsample, and the terrain moved 1e4 and 1e6 times its size from the origin gives the bits it
+    # gives at the origin. Without Embree each row says why, and the report's table still renders.
+    from sdprt.bench import unseen
+
+    monkeypatch.setattr(peers, "embree_available", lambda: (False, "Open3D (Embree) is not installed: test"))
+    rows = unseen.run(log=lambda *_: None, small=True, brute_subset=100)
+    assert [r["mesh"] for r in rows] == ["torus-knot", "small-terrain", "small-terrain at 1e+04 sizes",
+                                         "small-terrain at 1e+06 sizes"]
+    assert all(r["brute_equal"] for r in rows)
+    assert [r["bits_differing_from_origin"] for r in rows[2:]] == [0, 0]
+    assert all(0.5 < r["ao_normalized_mean"] < 1 for r in rows)  # neither all open nor all shut
+    assert all(r["embree"].startswith("Open3D (Embree) is not installed") for r in rows)
+    text = "\n".join(report.unseen_section({"unseen": rows}))
+    assert "| small-terrain at 1e+06 sizes | 1600 | 3042 |" in text and "| 0 |" in text
+
+
 def test_cuda_benchmark_keeps_each_row_and_says_why_a_row_failed(tmp_path, monkeypatch):
     """The GPU benchmark (tools/gpu-check.sh runs it on a lent machine with minutes to spare) hands
     every row over as it is measured, so that a run cut short keeps what it measured, and a row that

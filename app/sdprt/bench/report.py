@@ -14,23 +14,23 @@ from pathlib import Path
 import numpy as np
 
 from .. import backend_info
-from . import accuracy, incremental, methods, scaling, skip
+from . import accuracy, incremental, methods, scaling, skip, unseen
 from .common import Meshes, find_shared, loglog_slope
 
-SECTIONS = ("accuracy", "methods", "embree", "scaling", "skip", "incremental")
+SECTIONS = ("accuracy", "methods", "embree", "scaling", "skip", "incremental", "unseen")
 
 QUICK = dict(acc={"spot": dict(ts=(5, 9, 15, 21, 31, 45, 60), seeds=(0, 1, 2), radiance=True),
                   "stanford-bunny": dict(ts=(9, 21), seeds=(0,), radiance=False)},
              whole=("spot", "stanford-bunny", "buddha-100k"), whole_repeat=5,
              side=("spot",), brute_subset=200, gl_res=(32, 64, 128), gl_subset=400,
              faces_subdiv=(1,), face_receivers=3000, skip_frames=3, skip_seconds=40.0,
-             incremental=("stanford-bunny",))
+             incremental=("stanford-bunny",), unseen_small=True)
 FULL = dict(acc={m: dict(ts=(3, 5, 7, 9, 11, 15, 21, 25, 31, 37, 45, 51, 60), seeds=(0, 1, 2, 3, 4),
                          radiance=m != "buddha-100k") for m in ("spot", "stanford-bunny", "buddha-100k")},
             whole=("spot", "stanford-bunny", "buddha-100k"), whole_repeat=7,
             side=("spot", "stanford-bunny"), brute_subset=300, gl_res=(32, 64, 128, 256), gl_subset=None,
             faces_subdiv=(1, 2), face_receivers=5000, skip_frames=20, skip_seconds=300.0,
-            incremental=("stanford-bunny", "buddha-100k"))
+            incremental=("stanford-bunny", "buddha-100k"), unseen_small=False)
 
 
 def log(msg: str) -> None:
@@ -71,7 +71,7 @@ def main(args) -> int:
     only = set(getattr(args, "only", None) or SECTIONS)
     res["sections"] = sorted(only)
 
-    log("[1/6] run time against error")
+    log("[1/7] run time against error")
     res["accuracy"] = {}
     for name, c in (cfg["acc"].items() if "accuracy" in only else ()):
         m = meshes.get(name)
@@ -80,7 +80,7 @@ def main(args) -> int:
         ref = meshes.reference_ao(name)
         res["accuracy"][name] = accuracy.run_mesh(m, ref, c["ts"], c["seeds"], c["radiance"], log)
 
-    log("[2/6] methods side by side")
+    log("[2/7] methods side by side")
     res["whole"] = [methods.whole_bakes(m, 21, cfg["whole_repeat"], log)
                     for m in (meshes.get(n) for n in (cfg["whole"] if only & {"methods", "embree"} else ()))
                     if m is not None]
@@ -92,7 +92,7 @@ def main(args) -> int:
             res["methods"] += methods.side_by_side(m, 21, cfg["brute_subset"], cfg["gl_res"], cfg["gl_subset"],
                                                    3, whole_by.get(name), log)
 
-    log("[3/6] scaling")
+    log("[3/7] scaling")
     res["scaling_work"] = []
     for name, a in res["accuracy"].items():
         for r in a["rows"]:
@@ -109,14 +109,14 @@ def main(args) -> int:
     res["scaling_faces"] = scaling.against_faces(face_meshes, 21, cfg["face_receivers"], 1, log) if face_meshes else []
     del face_meshes
 
-    log("[4/6] skip rules per shipped scene")
+    log("[4/7] skip rules per shipped scene")
     ok, why = skip.available()
     if "skip" not in only:
         res["skip"] = []
     else:
         res["skip"] = skip.run(cfg["skip_frames"], cfg["skip_seconds"], log) if ok else {"not_available": why}
 
-    log("[5/6] incremental update against a full rebake, by moved fraction")
+    log("[5/7] incremental update against a full rebake, by moved fraction")
     res["incremental"] = []
     for name in (cfg["incremental"] if "incremental" in only else ()):
         m = meshes.get(name)
@@ -126,9 +126,12 @@ def main(args) -> int:
                 if backend_info.status("cuda")["available"]:
                     res["incremental"] += incremental.run(m, log=log, backend="cuda", motion=motion)
 
+    log("[6/7] the cpu backend on meshes it was never tuned on, against Embree")
+    res["unseen"] = unseen.run(log, small=cfg["unseen_small"]) if "unseen" in only else []
+
     res["missing"] = meshes.missing
     res["seconds_total"] = time.perf_counter() - t_start
-    log("[6/6] plots and report")
+    log("[7/7] plots and report")
     res["plots"] = make_plots(res, out)
     (out / "results.json").write_text(json.dumps(res, indent=1, default=_json_default))
     (out / "report.md").write_text(render_markdown(res))
@@ -417,6 +420,7 @@ def render_markdown(res) -> str:
     L += ["![scaling](scaling.png)", ""] if "scaling.png" in res["plots"] else []
     L += skip_section(res)
     L += incremental_section(res)
+    L += unseen_section(res)
     return "\n".join(L) + "\n"
 
 
@@ -439,5 +443,27 @@ def incremental_section(res) -> list[str]:
         verdict = "meets" if r["cost_ratio_ms"] <= 0.05 else "misses"
         L.append(f"Moving {r['moved_fraction']:.1%} of {r['mesh']} ({r.get('motion', 'bulge')}, {r.get('backend', 'cpu')}) costs {r['cost_ratio_ms']:.1%} of a rebake's time "
                  f"and {r['cost_ratio_rays']:.1%} of its rays: this {verdict} the goal of 5%.")
+    L.append("")
+    return L
+
+
+def unseen_section(res) -> list[str]:
+    rows = res.get("unseen") or []
+    if not rows:
+        return []
+    L = ["## Meshes the project was never tuned on", "",
+         "Procedural meshes (`sdprt.bench.unseen`), baked by the `cpu` backend at the t = 21 design: the share of "
+         "hemisphere bits that differ from Embree's on the same rays, the normalized AO's RMSE against Embree at "
+         "t = 125 (issue 3 asks at most 0.012 on the shared meshes), and `brute` on a subsample. The small terrain "
+         "is also moved 1e4 and 1e6 times its size from the origin and compared with itself at the origin. There "
+         "the reference's offset (a fixed 1e-5 of the diagonal) is below the coordinates' float spacing, Embree's "
+         "origins stay on the surface and it counts the receivers' own triangles as hits: its bits, not sdprt's "
+         "(whose offset is a number of ulps of the coordinates), go wrong.", "", unseen.table(rows), ""]
+    key = next((k for r in rows for k in r if k.startswith("rmse_vs_embree_t")), None)
+    for r in rows:
+        if key and r.get(key) is not None and r.get("bits_differing_from_origin") is None and r[key] > 0.012:
+            L.append(f"{r['mesh']}: RMSE {r[key]:.4f} at t = 21 is over 0.012 with bits that agree with Embree's on "
+                     f"{1 - r['embree_bits_differing']:.4%} of the rays: the cubature's error at N = 243 on this mesh, "
+                     "not the tracer's.")
     L.append("")
     return L
