@@ -455,15 +455,18 @@ def unseen_section(res) -> list[str]:
          "Procedural meshes (`sdprt.bench.unseen`), baked by the `cpu` backend at the t = 21 design: the share of "
          "hemisphere bits that differ from Embree's on the same rays, the normalized AO's RMSE against Embree at "
          "t = 125 (issue 3 asks at most 0.012 on the shared meshes), and `brute` on a subsample. The small terrain "
-         "is also moved 1e4 and 1e6 times its size from the origin and compared with itself at the origin. There "
-         "the reference's offset (a fixed 1e-5 of the diagonal) is below the coordinates' float spacing, Embree's "
-         "origins stay on the surface and it counts the receivers' own triangles as hits: its bits, not sdprt's "
-         "(whose offset is a number of ulps of the coordinates), go wrong.", "", unseen.table(rows), ""]
-    key = next((k for r in rows for k in r if k.startswith("rmse_vs_embree_t")), None)
+         "is also moved 1e4 and 1e6 times its size from the origin and compared with itself at the origin. sdprt "
+         "traces in coordinates relative to the scene's centre, taken in float64 before rounding, so the move costs "
+         "it nothing; Embree gets the coordinates as they are, the reference's offset (a fixed 1e-5 of the "
+         "diagonal) is below their float spacing, its origins stay on the surface and it counts the receivers' "
+         "own triangles as hits: its bits, not sdprt's, go wrong.", "", unseen.table(rows), ""]
     for r in rows:
-        if key and r.get(key) is not None and r.get("bits_differing_from_origin") is None and r[key] > 0.012:
-            L.append(f"{r['mesh']}: RMSE {r[key]:.4f} at t = 21 is over 0.012 with bits that agree with Embree's on "
-                     f"{1 - r['embree_bits_differing']:.4%} of the rays: the cubature's error at N = 243 on this mesh, "
-                     "not the tracer's.")
+        own = next((k for k in r if k.startswith("rmse_vs_own_t")), None)
+        if own:
+            t = own.rsplit("t", 1)[1]
+            L.append(f"{r['mesh']}: RMSE {r['rmse_vs_embree_t' + t]:.4f} against Embree at t = {t}, over 0.012. sdprt's "
+                     f"own t = {t} bake is within {r[f'rmse_t{t}_vs_embree_t{t}']:.5f} of Embree's, and its t = 21 AO "
+                     f"is {r[own]:.4f} from its own t = {t}: the error is the t = 21 cubature's (N = 243) on this "
+                     "mesh, not the tracer's.")
     L.append("")
     return L

@@ -3,18 +3,21 @@ ones (a torus knot's tube wound close to itself, a terrain of sharp bumps, a cit
 on a plate, and that terrain shrunk and moved far from the origin), each baked by the `cpu` backend
 at the t = 21 design. Against Embree on the same hemisphere rays: the share of the bits that differ;
 against Embree at t = 125: the normalized AO's RMSE; against `brute`: equality on a subsample. The
-far terrains are also compared with the same terrain at the origin, which is the truth there: the
-reference's offset (a fixed 1e-5 of the diagonal) is below the float spacing of such coordinates,
-so Embree's origins stay on the surface and it counts the receivers' own triangles as hits (as it
-does at the origin with no offset: 99% of the rays blocked), while sdprt's offset is a number of
-ulps of the coordinates themselves (offset.h)."""
+far terrains are also compared with the same terrain at the origin, which is the truth there. sdprt
+traces in coordinates relative to the scene's centre, taken in float64 before they are rounded
+(visibility.device_coordinates), so a move costs it nothing; Embree is given the coordinates as
+they are, the reference's offset (a fixed 1e-5 of the diagonal) is below their float spacing, its
+origins stay on the surface and it counts the receivers' own triangles as hits (as it does at the
+origin with no offset: 99% of the rays blocked). Where the AO misses 0.012, sdprt also bakes the
+mesh at t = 125, which says whose error it is: the tracer's (far from Embree's t = 125) or the
+t = 21 cubature's (far from sdprt's own t = 125)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from .. import designs, mesh as M
-from ..visibility import bake, trace_cpu, unpack_bits
+from ..visibility import BakeResult, bake, pack_bits, trace_cpu, unpack_bits
 from . import peers
 
 
@@ -87,17 +90,20 @@ def meshes(small: bool = False) -> dict:
     return out
 
 
-def _normalized_ao(normals, points, vi, ki, open_) -> np.ndarray:
-    cos = np.einsum("ij,ij->i", normals[vi], points[ki])
-    num = np.bincount(vi, weights=cos * open_, minlength=len(normals))
-    den = np.bincount(vi, weights=cos, minlength=len(normals))
-    return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+def _embree_ao_normalized(m, points, weights) -> np.ndarray:
+    """The normalized AO of Embree's bits at `points` (the hemisphere rays), by BakeResult's own
+    formula."""
+    rays, vi, ki = peers.hemisphere_rays(m.vertices, m.normals, points)
+    occ, _, _ = peers.embree_occlusion(m.vertices, m.faces, rays, repeat=1)
+    open_ = np.zeros((m.n_vertices, len(points)), bool)
+    open_[vi, ki] = ~occ
+    return BakeResult(pack_bits(open_), points, weights, m.normals, "embree").ao_normalized()
 
 
 def run(log=print, small: bool = False, t_ref: int = 125, brute_subset: int = 300) -> list[dict]:
     have_embree, why = peers.embree_available()
     x, w = designs.load(21)
-    xr, _ = designs.load(t_ref)
+    xr, wr = designs.load(t_ref)
     rng = np.random.default_rng(0)
     rows, bits_of = [], {}
     for name, (v, f, twin) in meshes(small).items():
@@ -117,10 +123,12 @@ def run(log=print, small: bool = False, t_ref: int = 125, brute_subset: int = 30
             occ, _, _ = peers.embree_occlusion(m.vertices, m.faces, rays, repeat=1)
             ours = unpack_bits(r.bits, len(x))[vi, ki]
             row["embree_bits_differing"] = float(np.mean(ours == occ))  # ours: open; occ: blocked
-            rays, vi, ki = peers.hemisphere_rays(m.vertices, m.normals, xr)
-            occ, _, _ = peers.embree_occlusion(m.vertices, m.faces, rays, repeat=1)
-            ref = _normalized_ao(m.normals, xr, vi, ki, ~occ)
-            row[f"rmse_vs_embree_t{t_ref}"] = float(np.sqrt(np.mean((r.ao_normalized() - ref) ** 2)))
+            ref = _embree_ao_normalized(m, xr, wr)
+            row[f"rmse_vs_embree_t{t_ref}"] = rmse = float(np.sqrt(np.mean((r.ao_normalized() - ref) ** 2)))
+            if rmse > 0.012 and twin is None:  # whose error: sdprt's own bake at t_ref says
+                own = bake(m.vertices, m.faces, m.normals, xr, wr, backend="sweep", progress=False).ao_normalized()
+                row[f"rmse_t{t_ref}_vs_embree_t{t_ref}"] = float(np.sqrt(np.mean((own - ref) ** 2)))
+                row[f"rmse_vs_own_t{t_ref}"] = float(np.sqrt(np.mean((r.ao_normalized() - own) ** 2)))
         else:
             row["embree"] = why
         log(f"  unseen {name}: " + ", ".join(f"{k} {v}" for k, v in row.items() if k != "mesh"))
