@@ -529,7 +529,9 @@ class Viewer:
             imgui.text(f"  settled by the moved triangles alone: {c.get('rays_traced_moved_only', 0):,}")
             imgui.text(f"  skipped: clean {c['rays_skipped_clean']:,}  static {c['rays_skipped_static']:,}")
             imgui.text(f"  words uploaded: {p.last_words_uploaded:,}")
-        imgui.text(f"full bake: {1000 * pb.full_bake_seconds:.0f} ms, {pb.full_bake_rays:,} rays")
+        imgui.text(f"full bake: {pb.full_bake_rays:,} rays")
+        if pb.full_report is not None:  # the same split as a step's: here the bake shares the processors with the renderer
+            imgui.text_wrapped(f"  {update_time(pb.full_report)}")
         imgui.text(f"steps: {pb.steps}, {pb.rays_traced_steps:,} rays, {pb.words_uploaded:,} words up")
 
     # --- loop ------------------------------------------------------------------------------
