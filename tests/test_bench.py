@@ -1,6 +1,7 @@
 """The benchmark's bookkeeping (sdprt.bench): what it reports must be what it measured."""
 
 import numpy as np
+import pytest
 import trimesh
 
 from sdprt import designs
@@ -80,6 +81,12 @@ def test_unseen_meshes_keep_brutes_bits_and_their_bits_far_from_the_origin(monke
     assert all(r["brute_equal"] for r in rows)
     assert [r["bits_differing_from_origin"] for r in rows[2:]] == [0, 0]
     assert all(0.5 < r["ao_normalized_mean"] < 1 for r in rows)  # neither all open nor all shut
+    # the error estimate of each (a second bake, the design turned): of the size the full run measures
+    # against Embree (0.009-0.016), and the far terrains', made of the same bits, the one at the origin's
+    # (to the rounding of their normals, which come from the far coordinates)
+    assert all(0.005 < r["ao_rmse_estimate"] < 0.03 for r in rows)
+    for r in rows[2:]:
+        assert r["ao_rmse_estimate"] == pytest.approx(rows[1]["ao_rmse_estimate"], rel=1e-8)
     assert all(r["embree"].startswith("Open3D (Embree) is not installed") for r in rows)
     text = "\n".join(report.unseen_section({"unseen": rows}))
     assert "| small-terrain at 1e+06 sizes | 1600 | 3042 |" in text and "| 0 |" in text

@@ -32,6 +32,10 @@ def add_parser(sub):
     p.add_argument("--incremental", action="store_true",
                    help="scene: bake frame 0, then step incrementally to --frame")
     p.add_argument("--out", type=Path, default=None, help="output .npz (default: INPUT stem + .bake.npz)")
+    p.add_argument("--error-estimate", action="store_true",
+                   help="also estimate the AO's error against the integral it approximates, from one more bake "
+                        "with the points turned by a random rotation (twice the rays); adds ao_normalized_error "
+                        "to OUT.npz and the estimated RMSE to the JSON line")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -76,10 +80,17 @@ def run(args) -> int:
                           max_distance=args.max_distance, cell_size=args.cell_size, threads=args.threads,
                           progress=False if args.no_progress else None, gl_resolution=args.gl_resolution)
     ao, aon = res.ao_both()
+    extra, est = {}, None
+    if args.error_estimate:
+        from .error_estimate import estimate_ao_error
+
+        est = estimate_ao_error(mesh.vertices, mesh.faces, res, cell_size=args.cell_size, threads=args.threads,
+                                progress=False if args.no_progress else None, gl_resolution=args.gl_resolution)
+        extra["ao_normalized_error"] = est.per_vertex.astype(np.float32)
     out = args.out or Path(Path(args.input).stem + ".bake.npz")
     write_npz_atomic(out, bits=res.bits, ao=ao.astype(np.float32), ao_normalized=aon.astype(np.float32),
                      directions=points, weights=weights, vertices=mesh.vertices, normals=mesh.normals,
-                     faces=mesh.faces)
+                     faces=mesh.faces, **extra)
     total = time.perf_counter() - t_start
     s = res.stats
     seconds_trace = float(s.get("seconds_trace", s.get("seconds_total", 0.0)))
@@ -97,5 +108,7 @@ def run(args) -> int:
     for k in ("cell_size", "occupied_cells", "grid_entries", "resolution", "device"):
         if k in s:
             info[k] = s[k]
+    if est is not None:
+        info.update(est.info())
     print(json.dumps(info))
     return 0

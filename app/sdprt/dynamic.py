@@ -590,13 +590,26 @@ def bake_scene_cli(args) -> int:
                                      backend="cpu" if args.backend == "sweep" else args.backend)
     bits = dyn.bits()
     ao, aon = dyn.ao_both()
+    extra, est = {}, None
+    if getattr(args, "error_estimate", False):
+        from . import designs, error_estimate
+
+        R = error_estimate.rotation()
+        t0 = time.perf_counter()
+        other, other_first, _ = run_to_frame(scene, frame, False, designs.rotate(points, R), weights, md, args.threads,
+                                             progress=False if args.no_progress else None, backend=dyn.backend)
+        ao_r, aon_r = other.ao_both()
+        oc = other_first.counters
+        est = error_estimate.from_pair(ao, aon, ao_r, aon_r, R, oc["rays_traced_self"] + oc["rays_traced_cross"],
+                                       time.perf_counter() - t0)
+        extra["ao_normalized_error"] = est.per_vertex.astype(np.float32)
     out = args.out or Path(f"{scene.name}.frame{frame:04d}.bake.npz")
     names = np.array([o.name for o in dyn.objects])
     write_npz_atomic(out, bits=bits, ao=ao.astype(np.float32), ao_normalized=aon.astype(np.float32),
                      directions=dyn.points, weights=dyn.weights, rotations=dyn.rotations(),
                      object_offsets=dyn.offsets, object_names=names,
                      vertices=np.concatenate([o.world_vertices(scene.frame_time(frame)) for o in dyn.objects]),
-                     normals=np.concatenate([st.world_nrm for st in dyn.states]), faces=dyn.faces())
+                     normals=np.concatenate([st.world_nrm for st in dyn.states]), faces=dyn.faces(), **extra)
     c = first.counters
     info = {
         "input": str(args.input), "scene": scene.name, "out": str(out), "frame": frame,
@@ -615,5 +628,7 @@ def bake_scene_cli(args) -> int:
         info["rays_traced_per_step_max"] = int(max((s.rays_traced for s in steps), default=0))
         info["rays_skipped_clean_incremental"] = int(sum(s.counters["rays_skipped_clean"] for s in steps))
         info["words_changed_incremental"] = int(sum(s.counters["words_changed"] for s in steps))
+    if est is not None:
+        info.update(est.info())
     print(json.dumps(info))
     return 0

@@ -151,6 +151,7 @@ def _json_default(o):
 
 
 METRICS = {"ao_rmse": "AO RMSE (normalized AO vs Embree t=125)", "ao_max": "AO max abs error",
+           "ao_rmse_estimate": "AO RMSE as sdprt.error_estimate estimates it, without the reference",
            "rad_smooth_rmse": "radiance rel. RMSE, band-2 SH light", "rad_sharp_rmse": "radiance rel. RMSE, sky + 10deg cap",
            "light_smooth_err": "rel. error of mean of L, band-2 SH", "light_sharp_err": "rel. error of mean of L, sky + cap",
            "unshadowed_smooth_rmse": "unshadowed diffuse rel. RMSE, band-2 SH"}
@@ -227,7 +228,8 @@ def _accuracy_section(res) -> list[str]:
         body = []
         for (n, fam, t), rs in sorted(agg.items()):
             body.append([n, t, fam if fam != "random" else f"random ({len(rs)} seeds)", _f(np.mean([r["seconds"] for r in rs]), "{:.3f}")]
-                        + [_f(float(np.mean([r[c] for r in rs])), "{:.2e}" if "light" in c else "{:.4f}") for c in cols])
+                        + [_f(float(np.mean([r[c] for r in rs])) if all(c in r for r in rs) else None,
+                              "{:.2e}" if "light" in c else "{:.4f}") for c in cols])
         L.append(_table(["N", "t", "family", "seconds"] + cols, body))
         L.append("")
         L.append("Fitted slopes (log-log least squares of error against N):")
@@ -274,6 +276,14 @@ def accuracy_conclusions(a) -> list[str]:
                 f"{_f(float(np.median(rnd)) if rnd else None, '{:.1f}')}x worse than the design (median). "
                 f"Slopes: design {_f(sd, '{:.2f}')}, Fibonacci {_f(sf, '{:.2f}')}, random {_f(sr, '{:.2f}')}.")
         out.append(line)
+    est = [(r["N"], r["ao_rmse_estimate"] / r["ao_rmse"]) for r in a["rows"]
+           if r.get("ao_rmse_estimate") is not None and r.get("ao_rmse")]
+    if est:
+        q = [v for _, v in est]
+        out.append(f"- **AO error, estimated without the reference** (`sdprt bake --error-estimate`, "
+                   f"`sdprt.error_estimate`: one more bake with the design turned at random): {min(q):.2f} to "
+                   f"{max(q):.2f} times the RMSE the Embree reference measures, over the designs' N from {est[0][0]} "
+                   f"to {est[-1][0]} (median {float(np.median(q)):.2f}).")
     return out
 
 

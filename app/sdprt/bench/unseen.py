@@ -10,13 +10,15 @@ they are, the reference's offset (a fixed 1e-5 of the diagonal) is below their f
 origins stay on the surface and it counts the receivers' own triangles as hits (as it does at the
 origin with no offset: 99% of the rays blocked). Where the AO misses 0.012, sdprt also bakes the
 mesh at t = 125, which says whose error it is: the tracer's (far from Embree's t = 125) or the
-t = 21 cubature's (far from sdprt's own t = 125)."""
+t = 21 cubature's (far from sdprt's own t = 125). Each row also has the error as sdprt estimates it
+without any reference (sdprt.error_estimate: one more bake with the design turned at random)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from .. import designs, mesh as M
+from ..error_estimate import estimate_ao_error
 from ..visibility import BakeResult, bake, pack_bits, trace_cpu, unpack_bits
 from . import peers
 
@@ -111,7 +113,9 @@ def run(log=print, small: bool = False, t_ref: int = 125, brute_subset: int = 30
         r = bake(m.vertices, m.faces, m.normals, x, w, backend="cpu", progress=False)
         bits_of[name] = r.bits
         row = {"mesh": name, "vertices": m.n_vertices, "faces": m.n_faces, "seconds": r.stats["seconds_build"] + r.stats["seconds_trace"],
-               "ao_normalized_mean": float(r.ao_normalized().mean())}
+               "ao_normalized_mean": float(r.ao_normalized().mean()),
+               # the error as a user gets it without a reference: one more bake, the design turned
+               "ao_rmse_estimate": estimate_ao_error(m.vertices, m.faces, r, progress=False).rmse}
         idx = rng.choice(m.n_vertices, size=min(brute_subset, m.n_vertices), replace=False)
         a, _ = trace_cpu(m.vertices, m.faces, m.normals, x, receivers=idx, progress=False)
         b, _ = trace_cpu(m.vertices, m.faces, m.normals, x, method="brute", receivers=idx, progress=False)
@@ -145,9 +149,11 @@ def table(rows: list[dict]) -> str:
 
     t_key = next((k for r in rows for k in r if k.startswith("rmse_vs_embree_t")), "rmse_vs_embree_t125")
     L = ["| mesh | V | F | cpu bake s | bits differing from Embree's, same rays | normalized AO RMSE vs Embree "
-         f"t = {t_key.rsplit('t', 1)[1]} | cpu = brute (subsample) | bits differing from the same mesh at the origin |",
-         "|---|---|---|---|---|---|---|---|"]
+         f"t = {t_key.rsplit('t', 1)[1]} | the same, estimated without a reference | cpu = brute (subsample) | "
+         "bits differing from the same mesh at the origin |",
+         "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         L.append(f"| {r['mesh']} | {r['vertices']} | {r['faces']} | {r['seconds']:.2f} | {pct(r.get('embree_bits_differing'))} | "
-                 f"{num(r.get(t_key))} | {r['brute_equal']} | {r.get('bits_differing_from_origin', '-')} |")
+                 f"{num(r.get(t_key))} | {num(r.get('ao_rmse_estimate'))} | {r['brute_equal']} | "
+                 f"{r.get('bits_differing_from_origin', '-')} |")
     return "\n".join(L)
