@@ -25,6 +25,16 @@ SCRIPT = textwrap.dedent(r"""
     while v.baking:
         v.draw(0.0); glfw.poll_events()
     v.draw(0.01); glfw.swap_buffers(v.win)
+    # the panel's error estimate: on a thread, the same as the library's for the bake shown
+    from sdprt.error_estimate import estimate_ao_error
+    v.start_error_estimate()
+    while v.estimating:
+        v.draw(0.0); glfw.poll_events()
+    e = v.error_estimate
+    assert not isinstance(e, str) and e is not None, e
+    st = v.session.stage
+    ref = estimate_ao_error(st.vertices, st.faces, v.session.result, progress=False)
+    assert e.rmse == ref.rmse and 0 < e.rmse < 0.2, (e.rmse, ref.rmse)
     cam0 = (v.camera.yaw, v.camera.pitch, v.camera.distance)
     # a left-button drag orbits
     glfw.set_cursor_pos(v.win, 500, 300)  # right of the panel

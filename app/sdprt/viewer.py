@@ -165,6 +165,10 @@ class Viewer:
         self.frame_ms = 0.0
         self.fps = 0.0
         self._bake_q: queue.Queue = queue.Queue()
+        # the AO's error against the integral (error_estimate), on request: one more bake, on a thread
+        self._estimate_q: queue.Queue = queue.Queue()
+        self.estimating = False
+        self.error_estimate = None  # an AOErrorEstimate of the current bake, or an error's text
         self._bake_thread = None
         self._bake_cancel = None
         self.bake_started = 0.0
@@ -388,9 +392,39 @@ class Viewer:
             self.bake_error = f"{type(val).__name__}: {val}"
             return
         self.session.apply_bake(val)
+        if not self.estimating:
+            self.error_estimate = None  # of the bake before
         rate = self.session.mrays_per_second
         if rate:
             self._rate_mrays = rate
+
+    def start_error_estimate(self):
+        """Estimate the current bake's AO error (a static input's: an animated scene's bits change
+        with its time, and `sdprt bake SCENE --frame F --error-estimate` estimates a frame's)."""
+        s = self.session
+        if self.estimating or self.baking or s.result is None:
+            return
+        self.estimating = True
+        self.error_estimate = None
+        res, st = s.result, s.stage
+
+        def work():
+            from .error_estimate import estimate_ao_error
+
+            try:
+                self._estimate_q.put(estimate_ao_error(st.vertices, st.faces, res, progress=False))
+            except Exception as e:  # shown in the panel
+                self._estimate_q.put(f"{type(e).__name__}: {e}")
+
+        threading.Thread(target=work, name="sdprt-error-estimate", daemon=True).start()
+
+    def _poll_estimate(self):
+        try:
+            val = self._estimate_q.get_nowait()
+        except queue.Empty:
+            return
+        self.estimating = False
+        self.error_estimate = val
 
     def bake_progress(self) -> float:
         """Estimated from the rays to trace and the last measured rate (the core reports no
@@ -482,6 +516,7 @@ class Viewer:
             rate = s.mrays_per_second
             how = "from cache" if s.bake_from_cache else (f"{rate:.1f} Mrays/s" if rate else "")
             imgui.text(f"last bake: {1000 * s.bake_seconds:.0f} ms {how}")
+            self._estimate_panel()
         imgui.separator()
         if self.recording is not None:
             secs = int(self.recording.elapsed(time.perf_counter()))
@@ -498,6 +533,20 @@ class Viewer:
         if self.player is not None:
             imgui.text_disabled("P: play/pause  Left/Right: one frame")
         imgui.end()
+
+    def _estimate_panel(self):
+        imgui, e = self._imgui, self.error_estimate
+        if self.session.result is None:
+            return  # an animated scene's visibility changes with its time
+        if self.estimating:
+            imgui.text("estimating the AO's error ...")
+        elif isinstance(e, str):
+            imgui.text_colored(imgui.ImVec4(1, 0.4, 0.3, 1), f"error estimate failed: {e}")
+        elif e is not None:
+            imgui.text(f"AO error, estimated: {e.rmse:.4f} RMSE")
+            imgui.text(f"  (per vertex up to ~{float(e.per_vertex.max()):.3f}; a larger t lowers it)")
+        elif imgui.button("estimate AO error"):
+            self.start_error_estimate()
 
     def _animation_panel(self):
         imgui = self._imgui
@@ -539,6 +588,7 @@ class Viewer:
     def draw(self, dt: float):
         g = self.glfw
         self._poll_bake()
+        self._poll_estimate()
         if self.rotating and dt > 0 and not self.baking:  # turn the light once it can be seen
             self.renderer.set_light_rotation(self.renderer.yaw + self.rotation_speed * dt)
         if self.player is not None and not self.baking:
