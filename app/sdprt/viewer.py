@@ -169,6 +169,7 @@ class Viewer:
         self._estimate_q: queue.Queue = queue.Queue()
         self.estimating = False
         self.error_estimate = None  # an AOErrorEstimate of the current bake, or an error's text
+        self._estimate_for = None
         self._bake_thread = None
         self._bake_cancel = None
         self.bake_started = 0.0
@@ -392,8 +393,7 @@ class Viewer:
             self.bake_error = f"{type(val).__name__}: {val}"
             return
         self.session.apply_bake(val)
-        if not self.estimating:
-            self.error_estimate = None  # of the bake before
+        self.error_estimate = None  # of the bake before
         rate = self.session.mrays_per_second
         if rate:
             self._rate_mrays = rate
@@ -407,6 +407,7 @@ class Viewer:
         self.estimating = True
         self.error_estimate = None
         res, st = s.result, s.stage
+        self._estimate_for = res  # a rebake while it runs makes it another bake's: not shown
 
         def work():
             from .error_estimate import estimate_ao_error
@@ -424,7 +425,7 @@ class Viewer:
         except queue.Empty:
             return
         self.estimating = False
-        self.error_estimate = val
+        self.error_estimate = val if self._estimate_for is self.session.result else None
 
     def bake_progress(self) -> float:
         """Estimated from the rays to trace and the last measured rate (the core reports no
