@@ -15,6 +15,10 @@ stanford-bunny, buddha-100k and procedural meshes the project was never tuned on
 
 For an exact backend (sweep, cpu, brute, cuda) this is the cubature's error alone. For gl-depth the
 rasterization's own error is in both bakes and only the part that changes with the rotation shows.
+
+AO only. The same estimate of SDPRT radiance holds under a smooth light, but under a sharp one (a
+sun) the error is mostly the light's own cubature, one term shared by every vertex, and a single
+rotation is a single sample of it (BENCHMARKS: spot, a 10-degree cap, 0.36 estimated against 0.086).
 """
 
 from __future__ import annotations
