@@ -544,8 +544,9 @@ class Viewer:
         elif isinstance(e, str):
             imgui.text_colored(imgui.ImVec4(1, 0.4, 0.3, 1), f"error estimate failed: {e}")
         elif e is not None:
-            imgui.text(f"AO error, estimated: {e.rmse:.4f} RMSE")
-            imgui.text(f"  (per vertex up to ~{float(e.per_vertex.max()):.3f}; a larger t lowers it)")
+            model = e.per_vertex[:self.session.stage.n_model_vertices]  # the model's, without the ground's
+            imgui.text(f"AO error, estimated: {float(np.sqrt(np.mean(model ** 2))):.4f} RMSE")
+            imgui.text(f"  (per vertex up to ~{float(model.max()):.3f}; a larger t lowers it)")
         elif imgui.button("estimate AO error"):
             self.start_error_estimate()
 
