@@ -106,3 +106,45 @@ def test_bake_cli_writes_the_estimate_and_its_per_vertex_measure(shared, tmp_pat
     assert "ao_normalized_rmse_estimate" not in plain
     assert "ao_normalized_error" not in np.load(tmp_path / "p.npz").files
     assert np.array_equal(np.load(tmp_path / "p.npz")["bits"], d["bits"])
+
+
+def test_bake_to_target_reaches_the_target_by_its_estimates_and_the_reference_agrees(shared):
+    m = load_mesh(shared / "reference" / "spot.ply")
+    ref = np.load(shared / "reference" / "spot.ao-t125.npz")
+    tb = error_estimate.bake_to_target(m.vertices, m.faces, m.normals, 0.005, progress=False)
+    assert tb.met and tb.t > 21 and tb.estimate.rmse <= 0.005
+    assert [t for t, _, _ in tb.tries][0] == 21 and tb.tries[-1][0] == tb.t
+    assert all(e > 0.005 for _, _, e in tb.tries[:-1])  # every earlier try missed it
+    assert len(tb.result.points) == dict(designs.available())[tb.t]
+    # the independent check: Embree's t = 125 says the AO is as close as the estimate said
+    actual = _rms(tb.result.ao_normalized() - ref["ao_normalized"])
+    assert actual <= 0.005 * 1.15, actual
+
+
+def test_bake_to_target_stops_at_once_when_met_and_says_when_it_is_not(t21):
+    from sdprt.bench.unseen import torus_knot
+    from sdprt.mesh import area_weighted_normals
+
+    v, f = torus_knot(nu=90, nv=10)
+    n = area_weighted_normals(v, f)
+    easy = error_estimate.bake_to_target(v, f, n, 0.5, progress=False)
+    assert easy.met and easy.t == 21 and len(easy.tries) == 1
+    hard = error_estimate.bake_to_target(v, f, n, 1e-6, max_tries=2, progress=False)
+    assert not hard.met and len(hard.tries) == 2 and hard.tries[1][0] > hard.tries[0][0]
+    assert hard.estimate.rmse == hard.tries[-1][2] > 1e-6
+    for bad in (0.0, -0.01, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="target error"):
+            error_estimate.bake_to_target(v, f, n, bad)
+    with pytest.raises(ValueError, match="t = 200"):
+        error_estimate.bake_to_target(v, f, n, 0.01, t_start=200)
+
+
+def test_bake_cli_target_error(shared, tmp_path):
+    spot = str(shared / "reference" / "spot.ply")
+    info = _bake(spot, "--target-error", "0.006", "--out", str(tmp_path / "t.npz"))
+    assert info["target_met"] and info["ao_normalized_rmse_estimate"] <= 0.006
+    assert info["directions"] == dict(designs.available())[info["t"]] == len(np.load(tmp_path / "t.npz")["directions"])
+    assert [r["t"] for r in info["target_tries"]][0] == 21
+    for args in (("default", "--target-error", "0.01"), (spot, "--target-error", "0.01", "--points", spot)):
+        p = subprocess.run([sys.executable, "-m", "sdprt", "bake", *args], capture_output=True, text=True, timeout=120)
+        assert p.returncode != 0 and "--target-error" in p.stderr and "Traceback" not in p.stderr, p.stderr

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -32,6 +33,9 @@ def add_parser(sub):
     p.add_argument("--incremental", action="store_true",
                    help="scene: bake frame 0, then step incrementally to --frame")
     p.add_argument("--out", type=Path, default=None, help="output .npz (default: INPUT stem + .bake.npz)")
+    p.add_argument("--target-error", type=float, default=None, metavar="E",
+                   help="mesh files: choose the design whose estimated normalized-AO RMSE is at most E, starting "
+                        "from --t (default 21) and moving up by the estimate (implies --error-estimate)")
     p.add_argument("--error-estimate", action="store_true",
                    help="also estimate the AO's error against the integral it approximates, from one more bake "
                         "with the points turned by a random rotation (twice the rays); adds ao_normalized_error "
@@ -68,20 +72,34 @@ def run(args) -> int:
     if _is_scene(args.input):
         from . import dynamic
 
+        if args.target_error is not None:
+            raise ValueError("--target-error applies to mesh files; a scene bakes at --t or at its own point set "
+                             "(--error-estimate says how far that is)")
         return dynamic.bake_scene_cli(args)
     if args.frame is not None or args.incremental:
         raise ValueError("--frame and --incremental apply to scene files, not to a mesh file")
+    if args.target_error is not None and args.points is not None:
+        raise ValueError("--target-error chooses a design's t; it does not apply to --points")
     import trimesh  # noqa: F401  (before the clock: its ~0.7 s import is not part of the bake)
 
     t_start = time.perf_counter()
     mesh = load_mesh(args.input)
-    points, weights = _points(args)
-    res = visibility.bake(mesh.vertices, mesh.faces, mesh.normals, points, weights, backend=args.backend,
-                          max_distance=args.max_distance, cell_size=args.cell_size, threads=args.threads,
-                          progress=False if args.no_progress else None, gl_resolution=args.gl_resolution)
+    kw = dict(backend=args.backend, max_distance=args.max_distance, cell_size=args.cell_size, threads=args.threads,
+              progress=False if args.no_progress else None, gl_resolution=args.gl_resolution)
+    extra, est, target = {}, None, None
+    if args.target_error is not None:
+        from .error_estimate import bake_to_target
+
+        target = bake_to_target(mesh.vertices, mesh.faces, mesh.normals, args.target_error,
+                                t_start=args.t if args.t is not None else 21, **kw)
+        res, est = target.result, target.estimate
+        points, weights = res.points, res.weights
+        extra["ao_normalized_error"] = est.per_vertex.astype(np.float32)
+    else:
+        points, weights = _points(args)
+        res = visibility.bake(mesh.vertices, mesh.faces, mesh.normals, points, weights, **kw)
     ao, aon = res.ao_both()
-    extra, est = {}, None
-    if args.error_estimate:
+    if args.error_estimate and est is None:
         from .error_estimate import estimate_ao_error
 
         est = estimate_ao_error(mesh.vertices, mesh.faces, res, cell_size=args.cell_size, threads=args.threads,
@@ -110,5 +128,11 @@ def run(args) -> int:
             info[k] = s[k]
     if est is not None:
         info.update(est.info())
+    if target is not None:
+        info.update(target_error=args.target_error, t=target.t, target_met=target.met,
+                    target_tries=[{"t": t, "directions": n, "ao_normalized_rmse_estimate": e} for t, n, e in target.tries])
+        if not target.met:
+            print(f"sdprt bake: the estimated AO error {target.estimate.rmse:.4g} at t = {target.t} is still over the "
+                  f"target {args.target_error:g} after {len(target.tries)} bakes", file=sys.stderr)
     print(json.dumps(info))
     return 0

@@ -88,3 +88,54 @@ def estimate_ao_error(vertices, faces, result, seed: int = ROTATION_SEED, **bake
     ao, aon = result.ao_both()
     ao_r, aon_r = other.ao_both()
     return from_pair(ao, aon, ao_r, aon_r, R, int(other.stats.get("rays_traced", 0)), seconds)
+
+
+# The measured decay of the AO's error with the number of nodes of Womersley's designs: RMSE ~ N^-SLOPE
+# (BENCHMARKS, "Run time against error": fitted slopes 0.75-0.77 on spot and the bunny, N = 18-1862).
+SLOPE = 0.75
+
+
+@dataclass(frozen=True)
+class TargetBake:
+    """What bake_to_target settled on: the bake, its estimate, the design's t, and each try's
+    (t, N, estimated RMSE) in order."""
+
+    result: object  # visibility.BakeResult
+    estimate: AOErrorEstimate
+    t: int
+    tries: list
+    met: bool  # the last estimate is at most the target (else the largest design was not enough)
+
+
+def bake_to_target(vertices, faces, normals, target: float, t_start: int = 21, max_tries: int = 4,
+                   **bake_kwargs) -> TargetBake:
+    """Bake at the design whose estimated normalized-AO RMSE is at most `target`: bake at t_start,
+    estimate, and while the estimate is over the target move to the design of
+    N (estimate / target)^(1 / SLOPE) nodes and 10% more (at least one design up), at most
+    max_tries bakes. The estimates decide, not the prediction: a try stops only where its own
+    estimate meets the target. bake_kwargs go to visibility.bake (backend, max_distance, ...)."""
+    from . import visibility
+
+    target = float(target)
+    if not (target > 0.0) or target != target or target == float("inf"):
+        raise ValueError(f"the target error must be a positive finite number, got {target!r}")
+    if max_tries < 1:
+        raise ValueError(f"max_tries must be at least 1, got {max_tries!r}")
+    sizes = dict(designs.available())
+    t_max = max(sizes)
+    t = designs._check_t(t_start)
+    if t not in sizes:
+        raise ValueError(f"no shipped design has t = {t} (they run from {min(sizes)} to {t_max})")
+    est_kwargs = {k: v for k, v in bake_kwargs.items() if k not in ("backend", "max_distance")}
+    tries = []
+    while True:
+        x, w = designs.load(t)
+        res = visibility.bake(vertices, faces, normals, x, w, **bake_kwargs)
+        est = estimate_ao_error(vertices, faces, res, **est_kwargs)
+        tries.append((t, len(x), est.rmse))
+        if est.rmse <= target:
+            return TargetBake(res, est, t, tries, True)
+        if t == t_max or len(tries) == max_tries:
+            return TargetBake(res, est, t, tries, False)
+        n_next = len(x) * (est.rmse / target) ** (1.0 / SLOPE) * 1.1
+        t = max(t + 1, designs.design_for_n(int(n_next) + 1) if n_next < sizes[t_max] else t_max)
