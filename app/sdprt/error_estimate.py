@@ -10,8 +10,9 @@ independent with the same spread, so that
 
 The RMSE over vertices is then estimated by RMS(A - A(R)) / sqrt(2), for any point set and without
 a reference, at the price of one more bake of the same size. Checked against independent Embree
-t = 125 references (tests/test_error_estimate.py, BENCHMARKS): within a few percent on spot,
-stanford-bunny, buddha-100k and procedural meshes the project was never tuned on.
+t = 125 references (tests/test_error_estimate.py, BENCHMARKS): 0.94-1.11 times the measured RMSE on
+spot (N = 18 to 1862) and stanford-bunny (t = 9, 21), and within 5% at t = 21 on buddha-100k and on
+procedural meshes the project was never tuned on.
 
 For an exact backend (sweep, cpu, brute, cuda) this is the cubature's error alone. For gl-depth the
 rasterization's own error is in both bakes and only the part that changes with the rotation shows.
