@@ -39,7 +39,8 @@ def add_parser(sub):
     p.add_argument("--error-estimate", action="store_true",
                    help="also estimate the AO's error against the integral it approximates, from one more bake "
                         "with the points turned by a random rotation (twice the rays); adds ao_normalized_error "
-                        "to OUT.npz and the estimated RMSE to the JSON line")
+                        "to OUT.npz and the estimated RMSE to the JSON line (exact backends: the cubature's error; "
+                        "gl-depth: only the part of its error that changes with the rotation)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
