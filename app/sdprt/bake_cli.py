@@ -95,16 +95,15 @@ def run(args) -> int:
                                 t_start=args.t if args.t is not None else 21, **kw)
         res, est = target.result, target.estimate
         points, weights = res.points, res.weights
-        extra["ao_normalized_error"] = est.per_vertex.astype(np.float32)
     else:
         points, weights = _points(args)
         res = visibility.bake(mesh.vertices, mesh.faces, mesh.normals, points, weights, **kw)
-    ao, aon = res.ao_both()
-    if args.error_estimate and est is None:
-        from .error_estimate import estimate_ao_error
+        if args.error_estimate:
+            from .error_estimate import estimate_ao_error
 
-        est = estimate_ao_error(mesh.vertices, mesh.faces, res, cell_size=args.cell_size, threads=args.threads,
-                                progress=False if args.no_progress else None, gl_resolution=args.gl_resolution)
+            est = estimate_ao_error(mesh.vertices, mesh.faces, res, **kw)
+    ao, aon = res.ao_both()
+    if est is not None:
         extra["ao_normalized_error"] = est.per_vertex.astype(np.float32)
     out = args.out or Path(Path(args.input).stem + ".bake.npz")
     write_npz_atomic(out, bits=res.bits, ao=ao.astype(np.float32), ao_normalized=aon.astype(np.float32),

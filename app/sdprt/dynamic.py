@@ -591,7 +591,7 @@ def bake_scene_cli(args) -> int:
     bits = dyn.bits()
     ao, aon = dyn.ao_both()
     extra, est = {}, None
-    if getattr(args, "error_estimate", False):
+    if args.error_estimate:
         from . import designs, error_estimate
 
         R = error_estimate.rotation()

@@ -24,6 +24,7 @@ rotation is a single sample of it (BENCHMARKS: spot, a 10-degree cap, 0.36 estim
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -77,14 +78,15 @@ def from_pair(ao, ao_normalized, ao_rotated, ao_normalized_rotated, R, rays_trac
 
 def estimate_ao_error(vertices, faces, result, seed: int = ROTATION_SEED, **bake_kwargs) -> AOErrorEstimate:
     """The AO error of `result` (a visibility.BakeResult of this mesh) from one more bake of the
-    mesh with the result's points turned by a random rotation (`seed`), on the same backend and
-    max_distance. bake_kwargs go to visibility.bake (cell_size, threads, progress, gl_resolution)."""
+    mesh with the result's points turned by a random rotation (`seed`), on the result's backend and
+    max_distance (whatever bake_kwargs say of them). The other bake_kwargs go to visibility.bake
+    (cell_size, threads, progress, gl_resolution)."""
     from . import visibility
 
     R = rotation(seed)
+    opts = {**bake_kwargs, "backend": result.backend, "max_distance": result.max_distance}
     t0 = time.perf_counter()
-    other = visibility.bake(vertices, faces, result.normals, designs.rotate(result.points, R), result.weights,
-                            backend=result.backend, max_distance=result.max_distance, **bake_kwargs)
+    other = visibility.bake(vertices, faces, result.normals, designs.rotate(result.points, R), result.weights, **opts)
     seconds = time.perf_counter() - t0
     ao, aon = result.ao_both()
     ao_r, aon_r = other.ao_both()
@@ -118,7 +120,7 @@ def bake_to_target(vertices, faces, normals, target: float, t_start: int = 21, m
     from . import visibility
 
     target = float(target)
-    if not (target > 0.0) or target != target or target == float("inf"):
+    if not (math.isfinite(target) and target > 0.0):
         raise ValueError(f"the target error must be a positive finite number, got {target!r}")
     if max_tries < 1:
         raise ValueError(f"max_tries must be at least 1, got {max_tries!r}")
@@ -127,12 +129,11 @@ def bake_to_target(vertices, faces, normals, target: float, t_start: int = 21, m
     t = designs._check_t(t_start)
     if t not in sizes:
         raise ValueError(f"no shipped design has t = {t} (they run from {min(sizes)} to {t_max})")
-    est_kwargs = {k: v for k, v in bake_kwargs.items() if k not in ("backend", "max_distance")}
     tries = []
     while True:
         x, w = designs.load(t)
         res = visibility.bake(vertices, faces, normals, x, w, **bake_kwargs)
-        est = estimate_ao_error(vertices, faces, res, **est_kwargs)
+        est = estimate_ao_error(vertices, faces, res, **bake_kwargs)
         tries.append((t, len(x), est.rmse))
         if est.rmse <= target:
             return TargetBake(res, est, t, tries, True)

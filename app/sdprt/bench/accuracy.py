@@ -11,7 +11,8 @@ import math
 
 import numpy as np
 
-from .. import designs, error_estimate, lighting
+from .. import designs, lighting
+from ..error_estimate import estimate_ao_error
 from ..visibility import BakeResult, trace_cpu, unpack_bits
 
 FAMILIES = ("design", "fibonacci", "random")
@@ -101,13 +102,8 @@ def run_mesh(mesh, ref_ao, ts, seeds, with_radiance: bool, log=print) -> dict:
         if ref_ao is not None:
             err = res.ao_normalized() - ref_ao["ao_normalized"]
             row.update(ao_rmse=float(np.sqrt(np.mean(err ** 2))), ao_max=float(np.abs(err).max()))
-            if family == "design":  # what a user gets without a reference: the same design turned (error_estimate)
-                R = error_estimate.rotation()
-                xr = designs.rotate(x, R)
-                bits_r, _ = trace_cpu(mesh.vertices, mesh.faces, mesh.normals, xr, progress=False)
-                other = BakeResult(bits_r, xr, w, mesh.normals, "cpu")
-                est = error_estimate.from_pair(*res.ao_both(), *other.ao_both(), R)
-                row["ao_rmse_estimate"] = est.rmse
+            if family == "design":  # what a user gets without a reference: the same design turned
+                row["ao_rmse_estimate"] = estimate_ao_error(mesh.vertices, mesh.faces, res, progress=False).rmse
         if with_radiance:
             for key, env in envs.items():
                 L = luminance_at(env, x)

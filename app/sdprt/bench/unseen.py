@@ -112,8 +112,9 @@ def run(log=print, small: bool = False, t_ref: int = 125, brute_subset: int = 30
         m = M.from_arrays(v, f, name=name)
         r = bake(m.vertices, m.faces, m.normals, x, w, backend="cpu", progress=False)
         bits_of[name] = r.bits
+        aon = r.ao_normalized()
         row = {"mesh": name, "vertices": m.n_vertices, "faces": m.n_faces, "seconds": r.stats["seconds_build"] + r.stats["seconds_trace"],
-               "ao_normalized_mean": float(r.ao_normalized().mean()),
+               "ao_normalized_mean": float(aon.mean()),
                # the error as a user gets it without a reference: one more bake, the design turned
                "ao_rmse_estimate": estimate_ao_error(m.vertices, m.faces, r, progress=False).rmse}
         idx = rng.choice(m.n_vertices, size=min(brute_subset, m.n_vertices), replace=False)
@@ -128,11 +129,11 @@ def run(log=print, small: bool = False, t_ref: int = 125, brute_subset: int = 30
             ours = unpack_bits(r.bits, len(x))[vi, ki]
             row["embree_bits_differing"] = float(np.mean(ours == occ))  # ours: open; occ: blocked
             ref = _embree_ao_normalized(m, xr, wr)
-            row[f"rmse_vs_embree_t{t_ref}"] = rmse = float(np.sqrt(np.mean((r.ao_normalized() - ref) ** 2)))
+            row[f"rmse_vs_embree_t{t_ref}"] = rmse = float(np.sqrt(np.mean((aon - ref) ** 2)))
             if rmse > 0.012 and twin is None:  # whose error: sdprt's own bake at t_ref says
                 own = bake(m.vertices, m.faces, m.normals, xr, wr, backend="sweep", progress=False).ao_normalized()
                 row[f"rmse_t{t_ref}_vs_embree_t{t_ref}"] = float(np.sqrt(np.mean((own - ref) ** 2)))
-                row[f"rmse_vs_own_t{t_ref}"] = float(np.sqrt(np.mean((r.ao_normalized() - own) ** 2)))
+                row[f"rmse_vs_own_t{t_ref}"] = float(np.sqrt(np.mean((aon - own) ** 2)))
         else:
             row["embree"] = why
         log(f"  unseen {name}: " + ", ".join(f"{k} {v}" for k, v in row.items() if k != "mesh"))
